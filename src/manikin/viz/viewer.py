@@ -878,46 +878,21 @@ class Viewer:
                 f"trajectory has nq={Q.shape[1]} but model {model.name!r} has nq={model.nq}; "
                 "pick the model the trajectory was recorded with (--model)."
             )
-        times, idx = resample_indices(t, fps)
-        # integer frame numbers of the clip; an off-grid last sample replaces the frame it
-        # rounds onto
-        frame_no = np.round((times - times[0]) * fps).astype(int)
-        keep = np.append(frame_no[1:] != frame_no[:-1], True)
-        idx, frame_no = idx[keep], frame_no[keep]
+        idx, frame_no = _clip_frames(t, fps)
         anim = Animation(default_framerate=fps)
-        sight_fid = None
+        target, sight_fid = None, None
         if sight_target is not None:
             target = np.asarray(sight_target, dtype=float).reshape(3)
             sight_fid = model.frame_id(sight_frame)
-            for kind in ("free", "blocked"):
-                col = COLORS["sight_free" if kind == "free" else "sight_blocked"]
-                self._place_parts(
-                    f"overlays/sight_anim/{kind}",
-                    [("", mg.Cylinder(1.0, 0.004), _Y_TO_Z)],
-                    _material(col, 0),
-                    None,
-                )
+            self._draw_sight_segments()
             self.sight_log: list[tuple[float, list[str]]] = []
         tracks = None
         if marker_tracks is not None:
-            tracks = np.asarray(marker_tracks, dtype=float)
-            if tracks.ndim != 3 or tracks.shape[0] != len(t) or tracks.shape[2] != 3:
-                raise InvalidInputError(
-                    f"marker_tracks has shape {tracks.shape}; expected ({len(t)}, n, 3)."
-                )
-            for i in range(tracks.shape[1]):
-                self[f"overlays/markers/m{i}"].set_object(
-                    mg.Sphere(marker_radius), _material(0xE8A33D, 0, basic=True)
-                )
+            tracks = self._draw_marker_spheres(marker_tracks, len(t), marker_radius)
         attached = [(p, f) for p, (m, f) in self._attached.items() if m == name]
         att_fids = [model.frame_id(f) for _, f in attached]
         data = model.model.createData()
-        iterator: Iterable = range(len(idx))
-        if progress or (progress is None and len(idx) > 200):
-            from tqdm import tqdm
-
-            iterator = tqdm(iterator, desc="animation frames", unit="frame", file=sys.stderr)
-        for k in iterator:
+        for k in _frame_iterator(len(idx), progress):
             qk = Q[idx[k]]
             with anim.at_frame(self._vis, int(frame_no[k])) as fr:
                 for path, T in self.placements(name, qk):
@@ -927,40 +902,57 @@ class Viewer:
                 for (apath, _), fid in zip(attached, att_fids, strict=True):
                     fr[apath].set_transform(data.oMf[fid].homogeneous)
                 if tracks is not None:
-                    for i, x in enumerate(tracks[idx[k]]):
-                        node = fr[f"overlays/markers/m{i}"]
-                        ok = bool(np.all(np.isfinite(x)))
-                        if ok:
-                            T = np.eye(4)
-                            T[:3, 3] = x
-                            node.set_transform(T)
-                        node.set_property("visible", "boolean", ok)
+                    _pose_marker_spheres(fr, tracks[idx[k]])
                 if sight_fid is not None:
                     p_eye = data.oMf[sight_fid].translation
                     blocked = sight_occluded(sight_scene, p_eye, target) if sight_scene else []
                     self.sight_log.append((float(t[idx[k]]), blocked))
-                    T = np.eye(4)
-                    T[:3, :3] = rotation_z_to(target - p_eye)
-                    T[:3, 3] = 0.5 * (p_eye + target)
-                    length = float(np.linalg.norm(target - p_eye))
-                    for kind, vis in (("free", not blocked), ("blocked", bool(blocked))):
-                        node = fr[f"overlays/sight_anim/{kind}"]
-                        node.set_transform(T)
-                        node.set_property("scale", "vector3", [1.0, 1.0, length])
-                        node.set_property("visible", "boolean", vis)
+                    _pose_sight_segments(fr, p_eye, target, blocked)
                 if frame_hook is not None:
                     frame_hook(fr, int(idx[k]))
         for f in frame_paths:
-            fid = model.frame_id(f)
-            pts = []
-            for qk in Q:
-                pin.framesForwardKinematics(model.model, data, qk)
-                pts.append(data.oMf[fid].translation.copy())
-            self.show_path(f"{name}_{f}", np.array(pts))
+            self._show_frame_path(name, model, data, Q, f)
         from meshcat.commands import SetAnimation
 
         self._send(SetAnimation(anim, play=play, repetitions=repetitions))
         return len(idx)
+
+    def _draw_sight_segments(self) -> None:
+        """The two animated sight segments (free: green, blocked: red), unit length along z;
+        :func:`_pose_sight_segments` places, stretches and shows one of them in each frame."""
+        for kind in ("free", "blocked"):
+            col = COLORS["sight_free" if kind == "free" else "sight_blocked"]
+            self._place_parts(
+                f"overlays/sight_anim/{kind}",
+                [("", mg.Cylinder(1.0, 0.004), _Y_TO_Z)],
+                _material(col, 0),
+                None,
+            )
+
+    def _draw_marker_spheres(
+        self, marker_tracks: np.ndarray, n_samples: int, radius: float
+    ) -> np.ndarray:
+        """Check ``marker_tracks`` is (n_samples, n, 3) and draw one sphere per marker; returns
+        the tracks as a float array."""
+        tracks = np.asarray(marker_tracks, dtype=float)
+        if tracks.ndim != 3 or tracks.shape[0] != n_samples or tracks.shape[2] != 3:
+            raise InvalidInputError(
+                f"marker_tracks has shape {tracks.shape}; expected ({n_samples}, n, 3)."
+            )
+        for i in range(tracks.shape[1]):
+            self[f"overlays/markers/m{i}"].set_object(
+                mg.Sphere(radius), _material(0xE8A33D, 0, basic=True)
+            )
+        return tracks
+
+    def _show_frame_path(self, name: str, model: Any, data: Any, Q: np.ndarray, frame: str) -> None:
+        """The polyline of ``frame``'s origin over every sample of ``Q`` (forward kinematics)."""
+        fid = model.frame_id(frame)
+        pts = []
+        for qk in Q:
+            pin.framesForwardKinematics(model.model, data, qk)
+            pts.append(data.oMf[fid].translation.copy())
+        self.show_path(f"{name}_{frame}", np.array(pts))
 
     def static_html(self) -> str:
         """The whole scene (and animation) as one self-contained HTML page (three.js inlined)."""
@@ -978,6 +970,52 @@ class Viewer:
             raise InvalidInputError(f"folder {str(p.parent)!r} does not exist; create it first.")
         p.write_text(self.static_html(), encoding="utf-8")
         return p
+
+
+def _clip_frames(t: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """The samples of ``t`` shown at ``fps`` (:func:`resample_indices`) and their integer
+    frame numbers in the clip; an off-grid last sample replaces the frame it rounds onto."""
+    times, idx = resample_indices(t, fps)
+    frame_no = np.round((times - times[0]) * fps).astype(int)
+    keep = np.append(frame_no[1:] != frame_no[:-1], True)
+    return idx[keep], frame_no[keep]
+
+
+def _frame_iterator(n_frames: int, progress: bool | None) -> Iterable:
+    """``range(n_frames)``, wrapped in a tqdm bar (stderr) when ``progress`` is True, or None
+    and there are more than 200 frames."""
+    iterator: Iterable = range(n_frames)
+    if progress or (progress is None and n_frames > 200):
+        from tqdm import tqdm
+
+        iterator = tqdm(iterator, desc="animation frames", unit="frame", file=sys.stderr)
+    return iterator
+
+
+def _pose_marker_spheres(fr: Any, points: np.ndarray) -> None:
+    """In animation frame ``fr``: each marker sphere at its point (m), hidden where NaN."""
+    for i, x in enumerate(points):
+        node = fr[f"overlays/markers/m{i}"]
+        ok = bool(np.all(np.isfinite(x)))
+        if ok:
+            T = np.eye(4)
+            T[:3, 3] = x
+            node.set_transform(T)
+        node.set_property("visible", "boolean", ok)
+
+
+def _pose_sight_segments(fr: Any, p_eye: np.ndarray, target: np.ndarray, blocked: list) -> None:
+    """In animation frame ``fr``: both sight segments from ``p_eye`` to ``target`` (m), the
+    red one visible when ``blocked`` names an obstacle, the green one otherwise."""
+    T = np.eye(4)
+    T[:3, :3] = rotation_z_to(target - p_eye)
+    T[:3, 3] = 0.5 * (p_eye + target)
+    length = float(np.linalg.norm(target - p_eye))
+    for kind, vis in (("free", not blocked), ("blocked", bool(blocked))):
+        node = fr[f"overlays/sight_anim/{kind}"]
+        node.set_transform(T)
+        node.set_property("scale", "vector3", [1.0, 1.0, length])
+        node.set_property("visible", "boolean", vis)
 
 
 def _safe(name: str) -> str:
@@ -1074,67 +1112,101 @@ def build_view(
     ``scene`` whose description hash differs from the recorded ``scene_sha256`` is used with a
     warning.  ``scene`` is refused when ``target`` is itself a scene.
     """
-    import warnings
-
-    from manikin.model.loading import load_model
-    from manikin.scene.description import load_scene, scene_from_dict
-    from manikin.sim.trajectory import scene_metadata
-
-    scene_arg = scene
+    from manikin.scene.description import load_scene
 
     s = os.fspath(target)
     info: dict[str, Any] = {"target": s}
     traj = None
     if s.endswith(".npz"):
-        from manikin.sim.trajectory import Trajectory
-
-        traj = Trajectory.load(s)
-        from manikin.viz.tanks import tank_summary
-
-        tank = tank_summary(traj)
-        if tank is not None:
-            info["tank"] = tank
-            info["_trajectory"] = traj
+        traj = _load_view_trajectory(s, info)
         meta = traj.metadata or {}
         model = model or meta.get("model")
         if not model:
             raise InvalidInputError(
                 f"trajectory {s!r} does not name its model in its metadata; pass --model NAME."
             )
-        scene_name = meta.get("scene")
-        recorded = meta.get("scene_description")
-        if scene_arg is not None:
-            scene = load_scene(scene_arg)
-            want, got = meta.get("scene_sha256"), scene_metadata(scene).get("scene_sha256")
-            if want and got != want:
-                warnings.warn(
-                    f"the scene {os.fspath(scene_arg)!r} differs from the one run {s!r} recorded "
-                    f"({scene_name!r}, sha256 {want[:12]}…, from {meta.get('scene_source')!r}); "
-                    "showing the given scene. Omit --scene to show the recorded one.",
-                    UserWarning,
-                    stacklevel=2,
-                )
-        elif isinstance(recorded, dict):
-            scene = scene_from_dict(recorded)
-        elif scene_name:
-            try:
-                scene = load_scene(scene_name)
-            except SceneFileError as exc:
-                raise SceneFileError(
-                    f"trajectory {s!r} names the scene {scene_name!r} but does not hold its "
-                    f"description (written by an older manikin) and it is not a bundled scene "
-                    f"({exc}). Pass the scene file: --scene FILE.toml."
-                ) from exc
-        else:
-            scene = None
+        scene = _trajectory_scene(s, meta, scene)
     else:
-        if scene_arg is not None:
+        if scene is not None:
             raise InvalidInputError(
                 f"--scene is for a trajectory (.npz); {s!r} is shown as a scene already. Give "
                 "either a scene or a run with --scene."
             )
         scene = load_scene(s)
         model = model or DEFAULT_VIEW_MODEL
+    pts = _show_view_scene(viewer, scene, info)
+    if model and model.lower() != "none":
+        pts += _show_view_model(
+            viewer,
+            model,
+            scene,
+            traj,
+            info,
+            geometry=geometry,
+            fps=fps,
+            progress=progress,
+            vision_cone=vision_cone,
+            look_at=look_at,
+        )
+    if pts:
+        viewer.frame_points(np.array(pts))
+    return info
+
+
+def _load_view_trajectory(s: str, info: dict[str, Any]) -> Any:
+    """The run saved at ``s``; its tank summary (and the run) go into ``info`` when it has
+    energy tanks."""
+    from manikin.sim.trajectory import Trajectory
+    from manikin.viz.tanks import tank_summary
+
+    traj = Trajectory.load(s)
+    tank = tank_summary(traj)
+    if tank is not None:
+        info["tank"] = tank
+        info["_trajectory"] = traj
+    return traj
+
+
+def _trajectory_scene(s: str, meta: dict[str, Any], scene_arg: str | os.PathLike | None) -> Any:
+    """The scene to show with the run at ``s`` of metadata ``meta``: ``scene_arg`` (warning
+    when its hash differs from the recorded one), else the recorded description, else the
+    bundled scene of the recorded name, else None (see :func:`build_view`)."""
+    import warnings
+
+    from manikin.scene.description import load_scene, scene_from_dict
+    from manikin.sim.trajectory import scene_metadata
+
+    scene_name = meta.get("scene")
+    recorded = meta.get("scene_description")
+    if scene_arg is not None:
+        scene = load_scene(scene_arg)
+        want, got = meta.get("scene_sha256"), scene_metadata(scene).get("scene_sha256")
+        if want and got != want:
+            warnings.warn(
+                f"the scene {os.fspath(scene_arg)!r} differs from the one run {s!r} recorded "
+                f"({scene_name!r}, sha256 {want[:12]}…, from {meta.get('scene_source')!r}); "
+                "showing the given scene. Omit --scene to show the recorded one.",
+                UserWarning,
+                stacklevel=3,  # the caller of build_view
+            )
+        return scene
+    if isinstance(recorded, dict):
+        return scene_from_dict(recorded)
+    if scene_name:
+        try:
+            return load_scene(scene_name)
+        except SceneFileError as exc:
+            raise SceneFileError(
+                f"trajectory {s!r} names the scene {scene_name!r} but does not hold its "
+                f"description (written by an older manikin) and it is not a bundled scene "
+                f"({exc}). Pass the scene file: --scene FILE.toml."
+            ) from exc
+    return None
+
+
+def _show_view_scene(viewer: Viewer, scene: Any, info: dict[str, Any]) -> list[np.ndarray]:
+    """Draw ``scene`` (if any), note its name and obstacles in ``info``; returns the positions
+    (m) of its bounded objects, for framing the camera."""
     pts = []
     if scene is not None:
         viewer.show_scene(scene)
@@ -1143,44 +1215,80 @@ def build_view(
         for o in (*scene.obstacles, *scene.movables):
             if o.shape not in ("plane", "halfspace"):
                 pts.append(np.asarray(o.placement.translation))
-    if model and model.lower() != "none":
-        m = load_model(model)
-        q0 = traj.q[0] if traj is not None else m.neutral()
-        name = viewer.show_model(m, q0, geometry=geometry)
-        info["model"] = m.name
-        pts += [T[:3, 3] for _, T in viewer.placements(name, q0)]
-        viewer.show_frames(q0, name=name, length=0.08)
-        if m.model.existFrame("eyes") and vision_cone:
-            viewer.show_vision_cone(model=name, frame="eyes", q=q0, half_angle=0.5, length=0.6)
-        target = None
-        if look_at is not None:
-            if scene is None:
-                raise InvalidInputError("--look-at needs a scene (the trajectory names none).")
-            eye = "eyes" if m.model.existFrame("eyes") else "camera"
-            target = scene.marker(look_at).translation
-            if traj is None:
-                p_eye = viewer.frame_placement(name, eye, q0).translation
-                info["sight_blocked_by"] = viewer.show_sight(p_eye, target, scene)
-        if traj is not None:
-            frames = [f for f in ("right_tool", "tool") if m.model.existFrame(f)][:1]
-            info["frames"] = viewer.animate(
-                traj,
-                name=name,
-                fps=fps,
-                frame_paths=frames,
-                progress=progress,
-                sight_target=target,
-                sight_scene=scene,
-                sight_frame=eye if target is not None else "eyes",
-            )
-            info["duration"] = float(traj.t[-1] - traj.t[0])
-            if "com" in traj.channels and "support_polygon" in traj.channels:
-                info["balance"] = show_balance(viewer, traj)["com_inside_last"]
-            if target is not None:
-                info["sight_blocked_frames"] = sum(bool(b) for _, b in viewer.sight_log)
-    if pts:
-        viewer.frame_points(np.array(pts))
-    return info
+    return pts
+
+
+def _show_view_model(
+    viewer: Viewer,
+    model: str,
+    scene: Any,
+    traj: Any,
+    info: dict[str, Any],
+    *,
+    geometry: str,
+    fps: float,
+    progress: bool | None,
+    vision_cone: bool,
+    look_at: str | None,
+) -> list[np.ndarray]:
+    """Draw model ``model`` at the run's first sample (or its neutral configuration) with its
+    frames, vision cone and sight to marker ``look_at``; animate it along ``traj`` if given.
+    Notes what it shows in ``info``; returns the positions (m) of the model's parts."""
+    from manikin.model.loading import load_model
+
+    m = load_model(model)
+    q0 = traj.q[0] if traj is not None else m.neutral()
+    name = viewer.show_model(m, q0, geometry=geometry)
+    info["model"] = m.name
+    pts = [T[:3, 3] for _, T in viewer.placements(name, q0)]
+    viewer.show_frames(q0, name=name, length=0.08)
+    if m.model.existFrame("eyes") and vision_cone:
+        viewer.show_vision_cone(model=name, frame="eyes", q=q0, half_angle=0.5, length=0.6)
+    target, eye = None, "eyes"
+    if look_at is not None:
+        if scene is None:
+            raise InvalidInputError("--look-at needs a scene (the trajectory names none).")
+        eye = "eyes" if m.model.existFrame("eyes") else "camera"
+        target = scene.marker(look_at).translation
+        if traj is None:
+            p_eye = viewer.frame_placement(name, eye, q0).translation
+            info["sight_blocked_by"] = viewer.show_sight(p_eye, target, scene)
+    if traj is not None:
+        _animate_view_run(viewer, m, name, traj, scene, target, eye, info, fps, progress)
+    return pts
+
+
+def _animate_view_run(
+    viewer: Viewer,
+    m: Any,
+    name: str,
+    traj: Any,
+    scene: Any,
+    target: np.ndarray | None,
+    eye: str,
+    info: dict[str, Any],
+    fps: float,
+    progress: bool | None,
+) -> None:
+    """Animate model ``name`` along ``traj`` (with the path of its tool frame, the sight to
+    ``target`` from frame ``eye``, and the balance record if it has one); notes the frame
+    count, duration, balance and blocked-sight frames in ``info``."""
+    frames = [f for f in ("right_tool", "tool") if m.model.existFrame(f)][:1]
+    info["frames"] = viewer.animate(
+        traj,
+        name=name,
+        fps=fps,
+        frame_paths=frames,
+        progress=progress,
+        sight_target=target,
+        sight_scene=scene,
+        sight_frame=eye,
+    )
+    info["duration"] = float(traj.t[-1] - traj.t[0])
+    if "com" in traj.channels and "support_polygon" in traj.channels:
+        info["balance"] = show_balance(viewer, traj)["com_inside_last"]
+    if target is not None:
+        info["sight_blocked_frames"] = sum(bool(b) for _, b in viewer.sight_log)
 
 
 def run_view(
