@@ -242,14 +242,7 @@ class Trajectory:
         from manikin._version import __version__
 
         nq, nv = int(model.nq), int(model.nv)
-        tt = _samples("t", t, None)
-        if tt.ndim != 1 or len(tt) < 1:
-            raise InvalidInputError(f"t must be a 1-D array of N+1 ≥ 1 times [s], got {tt.shape}.")
-        if np.any(np.diff(tt) <= 0):
-            k = int(np.argmax(np.diff(tt) <= 0))
-            raise InvalidInputError(
-                f"t must be strictly increasing; t[{k + 1}] = {tt[k + 1]} ≤ t[{k}] = {tt[k]}."
-            )
+        tt = _sample_times(t)
         rows = len(tt)
         qq = _samples("q", q, (rows, nq))
         vv = np.full((rows, nv), np.nan) if v is None else _samples("v", v, (rows, nv))
@@ -258,31 +251,8 @@ class Trajectory:
         per: dict[str, dict[str, np.ndarray]] = {d: {} for d in _PORT_DICTS}
         dims: list[int] = []
         for name, rec in ports.items():
-            if not isinstance(rec, Mapping):
-                raise InvalidInputError(
-                    f"ports[{name!r}] must be a dict with arrays 'e', 'W', 'V', 'r', got "
-                    f"{type(rec).__name__}."
-                )
-            bad = set(rec) - set(_PORT_DICTS)
-            if bad:
-                raise InvalidInputError(
-                    f"ports[{name!r}] has unknown keys {sorted(bad)}; allowed: e, W, V, r."
-                )
-            if not rec:
-                raise InvalidInputError(
-                    f"ports[{name!r}] is empty; give at least one of e, W, V, r."
-                )
-            given = {k: _samples(f"ports[{name!r}][{k!r}]", a, None) for k, a in rec.items()}
-            m = None
-            for k, a in given.items():
-                if a.ndim != 2 or a.shape[0] != rows or (m is not None and a.shape[1] != m):
-                    want = f"({rows}, m)" if m is None else f"({rows}, {m})"
-                    raise InvalidInputError(
-                        f"ports[{name!r}][{k!r}] has shape {a.shape}; needs {want} (one row per "
-                        "sample, the same port dimension m for e, W, V and r)."
-                    )
-                m = a.shape[1]
-            dims.append(int(m))
+            given, m = _port_arrays(name, rec, rows)
+            dims.append(m)
             for d in _PORT_DICTS:
                 per[d][str(name)] = given.get(d, np.full((rows, m), np.nan))
         n = len(names)
@@ -496,6 +466,48 @@ def _samples(name: str, x: Any, shape: tuple[int, ...] | None) -> np.ndarray:
             "instead: it is then recorded as NaN)."
         )
     return arr
+
+
+def _sample_times(t: Any) -> np.ndarray:
+    """``t`` as a 1-D array of N+1 ≥ 1 strictly increasing times [s]; raises
+    :class:`InvalidInputError` naming the first non-increasing pair otherwise."""
+    tt = _samples("t", t, None)
+    if tt.ndim != 1 or len(tt) < 1:
+        raise InvalidInputError(f"t must be a 1-D array of N+1 ≥ 1 times [s], got {tt.shape}.")
+    if np.any(np.diff(tt) <= 0):
+        k = int(np.argmax(np.diff(tt) <= 0))
+        raise InvalidInputError(
+            f"t must be strictly increasing; t[{k + 1}] = {tt[k + 1]} ≤ t[{k}] = {tt[k]}."
+        )
+    return tt
+
+
+def _port_arrays(name: Any, rec: Any, rows: int) -> tuple[dict[str, np.ndarray], int]:
+    """The arrays given for port ``name`` (a dict with some of e, W, V, r, each (rows, m),
+    one m for all) and its dimension m; raises :class:`InvalidInputError` for anything else."""
+    if not isinstance(rec, Mapping):
+        raise InvalidInputError(
+            f"ports[{name!r}] must be a dict with arrays 'e', 'W', 'V', 'r', got "
+            f"{type(rec).__name__}."
+        )
+    bad = set(rec) - set(_PORT_DICTS)
+    if bad:
+        raise InvalidInputError(
+            f"ports[{name!r}] has unknown keys {sorted(bad)}; allowed: e, W, V, r."
+        )
+    if not rec:
+        raise InvalidInputError(f"ports[{name!r}] is empty; give at least one of e, W, V, r.")
+    given = {k: _samples(f"ports[{name!r}][{k!r}]", a, None) for k, a in rec.items()}
+    m = None
+    for k, a in given.items():
+        if a.ndim != 2 or a.shape[0] != rows or (m is not None and a.shape[1] != m):
+            want = f"({rows}, m)" if m is None else f"({rows}, {m})"
+            raise InvalidInputError(
+                f"ports[{name!r}][{k!r}] has shape {a.shape}; needs {want} (one row per "
+                "sample, the same port dimension m for e, W, V and r)."
+            )
+        m = a.shape[1]
+    return given, int(m)
 
 
 def _not_an_archive(path: Path) -> str:
