@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 import os
 import sys
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -331,6 +331,21 @@ def _parse_object(e: Any, where: str, kind: str, index: int, base: Path) -> Obst
     if not isinstance(e, Mapping) or "name" not in e:
         raise SceneFileError(f'{where}, {kind} #{index + 1}: needs name = "...".')
     ctx = f"{where}, {kind} {e['name']!r}"
+    shape = _object_shape(e, ctx)
+    params = _SHAPE_PARAMS[shape](e, ctx, base)
+    color = _parse_color(e, ctx)
+    return Obstacle(
+        name=str(e["name"]),
+        shape=shape,
+        params=params,
+        placement=_parse_placement(e, ctx),
+        color=color,  # type: ignore[arg-type]
+    )
+
+
+def _object_shape(e: Mapping[str, Any], ctx: str) -> str:
+    """The (lower-case) shape of object entry ``e``, after checking it is known, that ``e``
+    has only the keys of an object of that shape and all the keys the shape requires."""
     if "shape" not in e:
         raise ShapeError(f"{ctx}: needs shape = one of {sorted(SHAPES)}.")
     shape = str(e["shape"]).lower()
@@ -353,55 +368,80 @@ def _parse_object(e: Any, where: str, kind: str, index: int, base: Path) -> Obst
     missing = [k for k in required if k not in e]
     if missing:
         raise ShapeError(f"{ctx}: shape {shape!r} needs {list(required)}; missing {missing}.")
-    params: dict[str, Any] = {}
-    if shape == "box":
-        params["size"] = _vector(e["size"], ctx, "size", 3, positive=True)
-    elif shape == "sphere":
-        params["radius"] = _positive(e["radius"], ctx, "radius")
-    elif shape in ("cylinder", "capsule"):
-        params["radius"] = _positive(e["radius"], ctx, "radius")
-        params["length"] = _positive(e["length"], ctx, "length")
-    elif shape in ("halfspace", "plane"):
-        n = _vector(e["normal"], ctx, "normal", 3)
-        norm = float(np.linalg.norm(n))
-        if norm < 1e-12:
-            raise ShapeError(f"{ctx}: normal must be a non-zero 3-vector, got {e['normal']}.")
-        params["normal"] = n / norm
-        params["offset"] = _finite(e.get("offset", 0.0), ctx, "offset") / norm
-    elif shape == "mesh":
-        path = Path(str(e["path"]))
-        if not path.is_absolute():
-            path = base / path
-        if not path.is_file():
-            raise SceneFileError(
-                f"{ctx}: mesh file {str(path)!r} does not exist; paths are relative to the "
-                "scene file."
-            )
-        params["path"] = path
-        if "scale" in e:
-            sc = e["scale"]
-            params["scale"] = (
-                np.full(3, _positive(sc, ctx, "scale"))
-                if isinstance(sc, (int, float))
-                else _vector(sc, ctx, "scale", 3, positive=True)
-            )
-        if "convex" in e:
-            if not isinstance(e["convex"], bool):
-                raise SceneFileError(f"{ctx}: convex must be true or false.")
-            params["convex"] = e["convex"]
-    color = None
-    if "color" in e:
-        c = _vector(e["color"], ctx, "color", None)
-        if c.size not in (3, 4) or np.any(c < 0) or np.any(c > 1):
-            raise SceneFileError(f"{ctx}: color must be [r, g, b] or [r, g, b, a] in [0, 1].")
-        color = tuple(float(v) for v in (c if c.size == 4 else [*c, 1.0]))
-    return Obstacle(
-        name=str(e["name"]),
-        shape=shape,
-        params=params,
-        placement=_parse_placement(e, ctx),
-        color=color,  # type: ignore[arg-type]
-    )
+    return shape
+
+
+def _box_params(e: Mapping[str, Any], ctx: str, base: Path) -> dict[str, Any]:
+    return {"size": _vector(e["size"], ctx, "size", 3, positive=True)}
+
+
+def _sphere_params(e: Mapping[str, Any], ctx: str, base: Path) -> dict[str, Any]:
+    return {"radius": _positive(e["radius"], ctx, "radius")}
+
+
+def _round_params(e: Mapping[str, Any], ctx: str, base: Path) -> dict[str, Any]:
+    """A cylinder's or capsule's radius and length (m)."""
+    return {
+        "radius": _positive(e["radius"], ctx, "radius"),
+        "length": _positive(e["length"], ctx, "length"),
+    }
+
+
+def _halfspace_params(e: Mapping[str, Any], ctx: str, base: Path) -> dict[str, Any]:
+    """A half-space's or plane's unit normal and offset (m): the given ``normal`` n and
+    ``offset`` d (n·x = d) both divided by |n|."""
+    n = _vector(e["normal"], ctx, "normal", 3)
+    norm = float(np.linalg.norm(n))
+    if norm < 1e-12:
+        raise ShapeError(f"{ctx}: normal must be a non-zero 3-vector, got {e['normal']}.")
+    return {"normal": n / norm, "offset": _finite(e.get("offset", 0.0), ctx, "offset") / norm}
+
+
+def _mesh_params(e: Mapping[str, Any], ctx: str, base: Path) -> dict[str, Any]:
+    """A mesh's file (relative paths from the scene file's folder ``base``), its scale (a
+    number or a 3-vector) and whether it is used as its convex hull, when given."""
+    path = Path(str(e["path"]))
+    if not path.is_absolute():
+        path = base / path
+    if not path.is_file():
+        raise SceneFileError(
+            f"{ctx}: mesh file {str(path)!r} does not exist; paths are relative to the scene file."
+        )
+    params: dict[str, Any] = {"path": path}
+    if "scale" in e:
+        sc = e["scale"]
+        params["scale"] = (
+            np.full(3, _positive(sc, ctx, "scale"))
+            if isinstance(sc, (int, float))
+            else _vector(sc, ctx, "scale", 3, positive=True)
+        )
+    if "convex" in e:
+        if not isinstance(e["convex"], bool):
+            raise SceneFileError(f"{ctx}: convex must be true or false.")
+        params["convex"] = e["convex"]
+    return params
+
+
+#: The reader of each shape's parameters (the keys of :data:`SHAPES`).
+_SHAPE_PARAMS: dict[str, Callable[[Mapping[str, Any], str, Path], dict[str, Any]]] = {
+    "box": _box_params,
+    "sphere": _sphere_params,
+    "cylinder": _round_params,
+    "capsule": _round_params,
+    "halfspace": _halfspace_params,
+    "plane": _halfspace_params,
+    "mesh": _mesh_params,
+}
+
+
+def _parse_color(e: Mapping[str, Any], ctx: str) -> tuple[float, ...] | None:
+    """The entry's ``color`` as (r, g, b, a) in [0, 1] (a = 1 when not given), or None."""
+    if "color" not in e:
+        return None
+    c = _vector(e["color"], ctx, "color", None)
+    if c.size not in (3, 4) or np.any(c < 0) or np.any(c > 1):
+        raise SceneFileError(f"{ctx}: color must be [r, g, b] or [r, g, b, a] in [0, 1].")
+    return tuple(float(v) for v in (c if c.size == 4 else [*c, 1.0]))
 
 
 def _parse_placement(e: Mapping[str, Any], ctx: str) -> pin.SE3:
