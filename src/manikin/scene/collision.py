@@ -43,7 +43,7 @@ import pinocchio as pin
 
 from manikin.errors import InvalidInputError, ManikinError
 from manikin.model.loading import Model
-from manikin.scene.description import Scene, convex_hull
+from manikin.scene.description import Obstacle, Scene, convex_hull
 
 __all__ = ["CollisionChecker", "Distances"]
 
@@ -139,22 +139,9 @@ class CollisionChecker:
         self._data = pm.createData()
 
         src = model.collision_model
-        gm = pin.GeometryModel()
         self.n_robot = len(src.geometryObjects)
-        for go in src.geometryObjects:
-            g = go.copy() if hasattr(go, "copy") else go
-            if convexify_meshes and _is_bvh(g.geometry):
-                g.geometry = _hull_of_bvh(g.geometry)
-            gm.addGeometryObject(g)
-        robot_names = {go.name for go in src.geometryObjects}
         obstacles = list(scene.obstacles) if scene is not None else []
-        for ob in obstacles:
-            if ob.name in robot_names:
-                raise InvalidInputError(
-                    f"scene obstacle {ob.name!r} has the name of a robot collision geometry; "
-                    "rename the obstacle in the scene file."
-                )
-            gm.addGeometryObject(pin.GeometryObject(ob.name, 0, 0, ob.placement, ob.geometry()))
+        gm = _robot_and_obstacle_geometries(src, obstacles, convexify_meshes)
         self.geometry_model = gm
         names = [go.name for go in gm.geometryObjects]
 
@@ -177,16 +164,7 @@ class CollisionChecker:
         # -- broad-phase data -------------------------------------------------------------------
         ng = len(gm.geometryObjects)
         self._gjoint = np.array([go.parentJoint for go in gm.geometryObjects], dtype=int)
-        centre = np.zeros((ng, 3))
-        radius = np.zeros(ng)
-        for i, go in enumerate(gm.geometryObjects):
-            if i >= self.n_robot:
-                continue
-            geo = go.geometry
-            geo.computeLocalAABB()
-            lo, hi = np.array(geo.aabb_local.min_), np.array(geo.aabb_local.max_)
-            centre[i] = go.placement.act(0.5 * (lo + hi))  # in the parent joint's frame
-            radius[i] = 0.5 * float(np.linalg.norm(hi - lo))
+        centre, radius = _bounding_spheres(gm, ng, self.n_robot)
         self._centre_j = centre
         self._radius = radius
         self._joints = np.unique(self._gjoint[: self.n_robot])
@@ -197,21 +175,9 @@ class CollisionChecker:
         self._okind = np.array([kinds.get(o.shape, 0) for o in obstacles], dtype=int)
         self._oR = np.array([o.placement.rotation for o in obstacles]).reshape(-1, 3, 3)
         self._op = np.array([o.placement.translation for o in obstacles]).reshape(-1, 3)
-        om = np.zeros((len(obstacles), 3))
-        oh = np.full((len(obstacles), 3), np.inf)
-        on = np.zeros((len(obstacles), 3))
-        od = np.zeros(len(obstacles))
-        for k, o in enumerate(obstacles):
-            geo = gm.geometryObjects[self.n_robot + k].geometry
-            if self._okind[k]:
-                n_w = o.placement.rotation @ np.asarray(o.params["normal"], float)
-                on[k] = n_w
-                od[k] = float(o.params.get("offset", 0.0)) + float(n_w @ o.placement.translation)
-            else:
-                geo.computeLocalAABB()
-                lo, hi = np.array(geo.aabb_local.min_), np.array(geo.aabb_local.max_)
-                om[k], oh[k] = 0.5 * (lo + hi), 0.5 * (hi - lo)
-        self._om, self._oh, self._on, self._od = om, oh, on, od
+        self._om, self._oh, self._on, self._od = _obstacle_bounds(
+            gm, obstacles, self.n_robot, self._okind
+        )
         self._has_planes = bool(np.any(self._okind))
         is_scene = self._pairs[:, 1] >= self.n_robot
         self._self_idx = np.flatnonzero(~is_scene)
@@ -239,20 +205,7 @@ class CollisionChecker:
         self._sc_d = self._od[ks]
         # capsule–capsule self pairs: the exact distance of the two axes (a far tighter bound
         # than the spheres; capsules are the manikin's segments)
-        import coal
-
-        seg = np.zeros((max(self.n_robot, 1), 2, 4))
-        seg[:, :, 3] = 1.0
-        is_cap = np.zeros(max(self.n_robot, 1), dtype=bool)
-        cap_r = np.zeros(max(self.n_robot, 1))
-        for i, go in enumerate(gm.geometryObjects):
-            if i >= self.n_robot or not isinstance(go.geometry, coal.Capsule):
-                continue
-            hl = float(go.geometry.halfLength)
-            seg[i, 0, :3] = go.placement.act(np.array([0.0, 0.0, -hl]))
-            seg[i, 1, :3] = go.placement.act(np.array([0.0, 0.0, hl]))
-            cap_r[i] = float(go.geometry.radius)
-            is_cap[i] = True
+        seg, is_cap, cap_r = _capsule_axes(gm, self.n_robot)
         self._seg_h = seg
         self._cap_pair = is_cap[self._self_a] & is_cap[self._self_b]
         self._cap_rr = cap_r[self._self_a] + cap_r[self._self_b]
@@ -265,14 +218,7 @@ class CollisionChecker:
             self._nb = None
 
         # -- Jacobian column masks: columns of the joints supporting each joint ------------------
-        mask = np.zeros((pm.njoints, pm.nv))
-        for j in range(1, pm.njoints):
-            for s in pm.supports[j]:
-                if s == 0:
-                    continue
-                jm = pm.joints[s]
-                mask[j, jm.idx_v : jm.idx_v + jm.nv] = 1.0
-        self._mask = mask
+        self._mask = _support_column_masks(pm)
 
     # -- properties ---------------------------------------------------------------------------
     @property
@@ -478,6 +424,104 @@ class CollisionChecker:
 #: Subtracted from the exact capsule–capsule broad-phase distance (m), so that coal's narrow
 #: phase (GJK tolerance 1e-8) never reports a pair the broad phase dropped.
 _SEG_MARGIN = 1e-6
+
+
+def _robot_and_obstacle_geometries(
+    src: pin.GeometryModel, obstacles: list[Obstacle], convexify_meshes: bool
+) -> pin.GeometryModel:
+    """A geometry model of the robot's collision geometries (copies; meshes replaced by their
+    convex hulls when ``convexify_meshes``) followed by the scene's ``obstacles`` (fixed to
+    the world); refuses an obstacle named like a robot geometry."""
+    gm = pin.GeometryModel()
+    for go in src.geometryObjects:
+        g = go.copy() if hasattr(go, "copy") else go
+        if convexify_meshes and _is_bvh(g.geometry):
+            g.geometry = _hull_of_bvh(g.geometry)
+        gm.addGeometryObject(g)
+    robot_names = {go.name for go in src.geometryObjects}
+    for ob in obstacles:
+        if ob.name in robot_names:
+            raise InvalidInputError(
+                f"scene obstacle {ob.name!r} has the name of a robot collision geometry; "
+                "rename the obstacle in the scene file."
+            )
+        gm.addGeometryObject(pin.GeometryObject(ob.name, 0, 0, ob.placement, ob.geometry()))
+    return gm
+
+
+def _bounding_spheres(
+    gm: pin.GeometryModel, ng: int, n_robot: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Centres (ng, 3) [m], in the parent joint's frame, and radii (ng,) [m] of spheres
+    holding the local AABBs of the first ``n_robot`` geometries (zeros for the others)."""
+    centre = np.zeros((ng, 3))
+    radius = np.zeros(ng)
+    for i, go in enumerate(gm.geometryObjects):
+        if i >= n_robot:
+            continue
+        geo = go.geometry
+        geo.computeLocalAABB()
+        lo, hi = np.array(geo.aabb_local.min_), np.array(geo.aabb_local.max_)
+        centre[i] = go.placement.act(0.5 * (lo + hi))  # in the parent joint's frame
+        radius[i] = 0.5 * float(np.linalg.norm(hi - lo))
+    return centre, radius
+
+
+def _obstacle_bounds(
+    gm: pin.GeometryModel, obstacles: list[Obstacle], n_robot: int, okind: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per obstacle k: the centre m_k and half-sizes h_k [m] of its local AABB (bounded
+    shapes; h = inf for planes), and the world normal n_k and offset d_k [m] (n_k·x = d_k) of
+    a half-space or plane (``okind[k]`` non-zero; zeros otherwise)."""
+    om = np.zeros((len(obstacles), 3))
+    oh = np.full((len(obstacles), 3), np.inf)
+    on = np.zeros((len(obstacles), 3))
+    od = np.zeros(len(obstacles))
+    for k, o in enumerate(obstacles):
+        geo = gm.geometryObjects[n_robot + k].geometry
+        if okind[k]:
+            n_w = o.placement.rotation @ np.asarray(o.params["normal"], float)
+            on[k] = n_w
+            od[k] = float(o.params.get("offset", 0.0)) + float(n_w @ o.placement.translation)
+        else:
+            geo.computeLocalAABB()
+            lo, hi = np.array(geo.aabb_local.min_), np.array(geo.aabb_local.max_)
+            om[k], oh[k] = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    return om, oh, on, od
+
+
+def _capsule_axes(gm: pin.GeometryModel, n_robot: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For the first ``n_robot`` geometries: the homogeneous end points (n, 2, 4) of each
+    capsule's axis in its parent joint's frame [m], whether it is a capsule, its radius [m]
+    (n = max(n_robot, 1); zeros, False for other shapes)."""
+    import coal
+
+    seg = np.zeros((max(n_robot, 1), 2, 4))
+    seg[:, :, 3] = 1.0
+    is_cap = np.zeros(max(n_robot, 1), dtype=bool)
+    cap_r = np.zeros(max(n_robot, 1))
+    for i, go in enumerate(gm.geometryObjects):
+        if i >= n_robot or not isinstance(go.geometry, coal.Capsule):
+            continue
+        hl = float(go.geometry.halfLength)
+        seg[i, 0, :3] = go.placement.act(np.array([0.0, 0.0, -hl]))
+        seg[i, 1, :3] = go.placement.act(np.array([0.0, 0.0, hl]))
+        cap_r[i] = float(go.geometry.radius)
+        is_cap[i] = True
+    return seg, is_cap, cap_r
+
+
+def _support_column_masks(pm: pin.Model) -> np.ndarray:
+    """(njoints, nv): row j is 1 in the velocity columns of the joints supporting joint j
+    (the universe excluded), 0 elsewhere."""
+    mask = np.zeros((pm.njoints, pm.nv))
+    for j in range(1, pm.njoints):
+        for s in pm.supports[j]:
+            if s == 0:
+                continue
+            jm = pm.joints[s]
+            mask[j, jm.idx_v : jm.idx_v + jm.nv] = 1.0
+    return mask
 
 
 def _segment_distances(p1, q1, p2, q2) -> np.ndarray:
