@@ -338,14 +338,7 @@ def _parse_xml(path: Path, kind: str, root_tag: str) -> ET.Element:
 def _check_urdf_tree(root: ET.Element, path: Path) -> None:
     """Structural checks urdfdom would otherwise report only on stderr."""
     where = f"URDF {str(path)!r}"
-    links = [e.get("name") for e in root.findall("link")]
-    if not links:
-        raise ModelFileError(f"{where} has no <link> element; a robot needs at least one link.")
-    if None in links:
-        raise ModelFileError(f"{where} has a <link> without a name attribute; name every link.")
-    dup = sorted({n for n in links if links.count(n) > 1})
-    if dup:
-        raise ModelFileError(f"{where} defines links {dup} more than once; link names are unique.")
+    links = _check_link_names(root, where)
     known = set(links)
     children: set[str] = set()
     for j in root.findall("joint"):
@@ -356,56 +349,91 @@ def _check_urdf_tree(root: ET.Element, path: Path) -> None:
                 f"{where}: joint {jname!r} has type {jtype!r}; use one of "
                 f"{sorted(_URDF_JOINT_TYPES)}."
             )
-        for tag in ("parent", "child"):
-            e = j.find(tag)
-            lk = e.get("link") if e is not None else None
-            if lk not in known:
-                raise ModelFileError(
-                    f"{where}: joint {jname!r} has {tag} link {lk!r}, which is not defined. "
-                    f"{_suggest(lk, known)}Add the <link> or fix the name."
-                )
-            if tag == "child":
-                if lk in children:
-                    raise ModelFileError(f"{where}: link {lk!r} is the child of two joints.")
-                children.add(lk)
-        axis = j.find("axis")
-        if jtype in ("revolute", "continuous", "prismatic") and axis is not None:
-            try:
-                a = [float(x) for x in axis.get("xyz", "1 0 0").split()]
-            except ValueError:
-                a = None  # urdfdom reports the unparsable number
-            if a is not None and not sum(x * x for x in a) > 1e-24:
-                raise ModelFileError(
-                    f"{where}: joint {jname!r} has a zero <axis xyz>; give a non-zero direction."
-                )
-        limit = j.find("limit")
-        if jtype in ("revolute", "prismatic") and limit is not None:
-            try:
-                lo, hi = float(limit.get("lower", "0")), float(limit.get("upper", "0"))
-            except ValueError:
-                lo = hi = 0.0  # urdfdom reports the unparsable number
-            if lo > hi:
-                raise ModelFileError(
-                    f"{where}: joint {jname!r} has lower limit {lo:g} > upper limit {hi:g}; swap "
-                    "them."
-                )
+        _check_joint_links(j, where, known, children)
+        _check_joint_axis(j, where)
+        _check_joint_limits(j, where)
     for link in root.findall("link"):
         _check_link_geometry(link, where)
-        mass = link.find("inertial/mass")
-        try:
-            value = float(mass.get("value", "0")) if mass is not None else 0.0
-        except ValueError:
-            value = 0.0  # urdfdom reports the unparsable number
-        if value < 0.0:
-            raise ModelFileError(
-                f"{where}: link {link.get('name')!r} has a negative mass {value:g} kg; give a "
-                "mass ≥ 0."
-            )
+        _check_link_mass(link, where)
     roots = [n for n in links if n not in children]
     if len(roots) != 1:
         raise ModelFileError(
             f"{where} has {len(roots)} root links {roots[:5]}; a URDF tree needs exactly one. "
             "Connect the extra links with joints."
+        )
+
+
+def _check_link_names(root: ET.Element, where: str) -> list[str]:
+    """The names of the URDF's links: at least one, every one named, no name twice."""
+    links = [e.get("name") for e in root.findall("link")]
+    if not links:
+        raise ModelFileError(f"{where} has no <link> element; a robot needs at least one link.")
+    if None in links:
+        raise ModelFileError(f"{where} has a <link> without a name attribute; name every link.")
+    dup = sorted({n for n in links if links.count(n) > 1})
+    if dup:
+        raise ModelFileError(f"{where} defines links {dup} more than once; link names are unique.")
+    return links  # type: ignore[return-value]
+
+
+def _check_joint_links(j: ET.Element, where: str, known: set[str], children: set[str]) -> None:
+    """Joint ``j``'s parent and child are defined links and its child is no other joint's
+    child (``children``: the children seen so far; the child is added)."""
+    jname = j.get("name")
+    for tag in ("parent", "child"):
+        e = j.find(tag)
+        lk = e.get("link") if e is not None else None
+        if lk not in known:
+            raise ModelFileError(
+                f"{where}: joint {jname!r} has {tag} link {lk!r}, which is not defined. "
+                f"{_suggest(lk, known)}Add the <link> or fix the name."
+            )
+        if tag == "child":
+            if lk in children:
+                raise ModelFileError(f"{where}: link {lk!r} is the child of two joints.")
+            children.add(lk)
+
+
+def _check_joint_axis(j: ET.Element, where: str) -> None:
+    """A revolute, continuous or prismatic joint's ``<axis xyz>``, when given, is non-zero."""
+    axis = j.find("axis")
+    if j.get("type") in ("revolute", "continuous", "prismatic") and axis is not None:
+        try:
+            a = [float(x) for x in axis.get("xyz", "1 0 0").split()]
+        except ValueError:
+            a = None  # urdfdom reports the unparsable number
+        if a is not None and not sum(x * x for x in a) > 1e-24:
+            raise ModelFileError(
+                f"{where}: joint {j.get('name')!r} has a zero <axis xyz>; give a non-zero "
+                "direction."
+            )
+
+
+def _check_joint_limits(j: ET.Element, where: str) -> None:
+    """A revolute or prismatic joint's ``<limit>``, when given, has lower ≤ upper."""
+    limit = j.find("limit")
+    if j.get("type") in ("revolute", "prismatic") and limit is not None:
+        try:
+            lo, hi = float(limit.get("lower", "0")), float(limit.get("upper", "0"))
+        except ValueError:
+            lo = hi = 0.0  # urdfdom reports the unparsable number
+        if lo > hi:
+            raise ModelFileError(
+                f"{where}: joint {j.get('name')!r} has lower limit {lo:g} > upper limit {hi:g}; "
+                "swap them."
+            )
+
+
+def _check_link_mass(link: ET.Element, where: str) -> None:
+    """A link's ``<inertial><mass value>``, when given and readable, is ≥ 0 kg."""
+    mass = link.find("inertial/mass")
+    try:
+        value = float(mass.get("value", "0")) if mass is not None else 0.0
+    except ValueError:
+        value = 0.0  # urdfdom reports the unparsable number
+    if value < 0.0:
+        raise ModelFileError(
+            f"{where}: link {link.get('name')!r} has a negative mass {value:g} kg; give a mass ≥ 0."
         )
 
 
