@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from manikin.analysis.ergonomics.errors import ErgonomicsInputError
+
+if TYPE_CHECKING:
+    from manikin.analysis.ergonomics.angles import SideAngles
+    from manikin.analysis.ergonomics.task import Thresholds
 
 __all__ = ["MethodResult", "EPS_DEG", "as_scores"]
 
@@ -55,3 +61,49 @@ class MethodResult:
         out[f"{self.method}.worst_side"] = self.worst_side
         out[f"{self.method}.action_level"] = self.action_level
         return out
+
+
+def beyond(x, limit_deg: float) -> np.ndarray:
+    """|x| > ``limit_deg`` [deg], past the band-edge tolerance :data:`EPS_DEG`: a twist, a
+    side bend or a deviation that the methods count."""
+    return np.abs(x) > limit_deg + EPS_DEG
+
+
+def wrist_twist_near_end(a: SideAngles, thr: Thresholds) -> np.ndarray:
+    """(N,) bool: the forearm twist of side ``a`` at or near the end of its range, i.e.
+    θ ≥ f·upper (upper > 0) or θ ≤ f·lower (lower < 0), f = ``thr.wrist_twist_end_fraction``
+    and (lower, upper) = ``a.twist_range`` [deg] (RULA wrist twist 2, REBA wrist +1)."""
+    lo, hi = a.twist_range
+    fr = thr.wrist_twist_end_fraction
+    return ((a.wrist_twist >= fr * hi - EPS_DEG) & (hi > 0)) | (
+        (a.wrist_twist <= fr * lo + EPS_DEG) & (lo < 0)
+    )
+
+
+def worse_side_result(
+    method: str,
+    steps: dict[str, np.ndarray],
+    finals: Sequence[np.ndarray],
+    tiebreaks: Sequence[np.ndarray],
+    action_level: Callable[[np.ndarray], np.ndarray],
+    side_parts: Sequence[str],
+    shared_parts: Sequence[str],
+) -> MethodResult:
+    """The :class:`MethodResult` of a two-sided method: per frame the score of the worse side
+    (``finals``: left, right), the worse side (higher final score; on a tie the higher
+    ``tiebreaks`` score, then the left) and the action level of the score; ``parts`` lists the
+    per-side ``side_parts`` (``left.upper_arm`` …) and the ``shared_parts``."""
+    keys = [f.astype(np.int32) * 100 + t for f, t in zip(finals, tiebreaks, strict=True)]
+    score = np.stack(finals).max(axis=0).astype(np.int16)
+    return MethodResult(
+        method=method,
+        steps=steps,
+        score=score,
+        worst_side=np.argmax(np.stack(keys), axis=0).astype(np.int16),
+        action_level=action_level(score),
+        parts={
+            "left": [f"left.{p}" for p in side_parts],
+            "right": [f"right.{p}" for p in side_parts],
+            "shared": list(shared_parts),
+        },
+    )

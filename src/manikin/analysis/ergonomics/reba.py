@@ -28,9 +28,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from manikin.analysis.ergonomics._common import EPS_DEG, MethodResult, as_scores
+from manikin.analysis.ergonomics._common import (
+    EPS_DEG,
+    as_scores,
+    beyond,
+    worse_side_result,
+    wrist_twist_near_end,
+)
 from manikin.analysis.ergonomics.angles import SIDES, ErgonomicAngles
-from manikin.analysis.ergonomics.rula import _bands, _feet_supported, upper_arm_score
+from manikin.analysis.ergonomics.rula import _bands, _feet_supported, side_upper_arm
 from manikin.analysis.ergonomics.tables import REBA_A, REBA_B, REBA_C
 from manikin.analysis.ergonomics.task import COUPLINGS, Task, Thresholds
 
@@ -154,12 +160,10 @@ def score_reba(ang: ErgonomicAngles, task: Task | None = None, thr: Thresholds |
     task = task or Task()
     thr = thr or Thresholds()
     n = len(ang)
-    trunk_adj = (np.abs(ang.trunk_twist) > thr.twist_deg + EPS_DEG) | (
-        np.abs(ang.trunk_side_bend) > thr.side_bend_deg + EPS_DEG
+    trunk_adj = beyond(ang.trunk_twist, thr.twist_deg) | beyond(
+        ang.trunk_side_bend, thr.side_bend_deg
     )
-    neck_adj = (np.abs(ang.neck_twist) > thr.twist_deg + EPS_DEG) | (
-        np.abs(ang.neck_side_bend) > thr.side_bend_deg + EPS_DEG
-    )
+    neck_adj = beyond(ang.neck_twist, thr.twist_deg) | beyond(ang.neck_side_bend, thr.side_bend_deg)
     tr = trunk_score(ang.trunk_flexion, trunk_adj, thr.upright_deg)
     nk = neck_score(ang.neck_flexion, neck_adj, thr.extension_deg)
     bl = ang.left.foot_height_m <= thr.foot_lift_m
@@ -190,32 +194,23 @@ def score_reba(ang: ErgonomicAngles, task: Task | None = None, thr: Thresholds |
         "coupling": cp,
         "activity": ac,
     }
-    finals, keys = [], []
+    finals, score_bs = [], []
     for s in SIDES:
         a = ang.side(s)
         supported, raised = task.side(s)
-        abd_rot = (a.upper_arm_abduction > thr.abduction_deg + EPS_DEG) | (
-            np.abs(a.upper_arm_rotation) > thr.arm_rotation_deg + EPS_DEG
+        abd_rot = (a.upper_arm_abduction > thr.abduction_deg + EPS_DEG) | beyond(
+            a.upper_arm_rotation, thr.arm_rotation_deg
         )
-        ua = upper_arm_score(
-            a.upper_arm_flexion, abd_rot, np.full(n, raised), np.full(n, supported)
-        )
-        ua = np.minimum(ua, 6)
+        ua_position, ua = side_upper_arm(a.upper_arm_flexion, abd_rot, raised, supported, n)
         la = lower_arm_score(a.elbow_flexion)
-        lo, hi = a.twist_range
-        fr = thr.wrist_twist_end_fraction
-        twisted = ((a.wrist_twist >= fr * hi - EPS_DEG) & (hi > 0)) | (
-            (a.wrist_twist <= fr * lo + EPS_DEG) & (lo < 0)
-        )
-        dev_tw = (np.abs(a.wrist_deviation) > thr.wrist_deviation_deg + EPS_DEG) | twisted
+        twisted = wrist_twist_near_end(a, thr)
+        dev_tw = beyond(a.wrist_deviation, thr.wrist_deviation_deg) | twisted
         w = wrist_score(a.wrist_flexion, dev_tw)
         r = reba_from_parts(tr, nk, lg, ua, la, w, ld, cp, ac)
         steps.update(
             {
                 # step 7 / 7a
-                f"{s}.upper_arm_position": upper_arm_score(
-                    a.upper_arm_flexion, False, False, False
-                ),
+                f"{s}.upper_arm_position": ua_position,
                 f"{s}.upper_arm_abducted_or_rotated": abd_rot.astype(i8),
                 f"{s}.shoulder_raised": np.full(n, raised, dtype=i8),
                 f"{s}.arm_supported": np.full(n, supported, dtype=i8),
@@ -237,18 +232,14 @@ def score_reba(ang: ErgonomicAngles, task: Task | None = None, thr: Thresholds |
         steps["table_a"] = r["table_a"]
         steps["score_a"] = r["score_a"]
         finals.append(r["reba"])
-        keys.append(r["reba"].astype(np.int32) * 100 + r["score_b"])
-    g = np.stack(finals)
-    score = g.max(axis=0).astype(np.int16)
-    return MethodResult(
-        method="reba",
-        steps=steps,
-        score=score,
-        worst_side=np.argmax(np.stack(keys), axis=0).astype(np.int16),  # tie: higher score B
-        action_level=reba_action_level(score),
-        parts={
-            "left": ["left.upper_arm", "left.lower_arm", "left.wrist"],
-            "right": ["right.upper_arm", "right.lower_arm", "right.wrist"],
-            "shared": ["trunk", "neck", "legs"],
-        },
+        score_bs.append(r["score_b"])
+    # worse side: higher REBA score; on a tie the higher score B (arm and wrist), then left
+    return worse_side_result(
+        "reba",
+        steps,
+        finals,
+        score_bs,
+        reba_action_level,
+        ["upper_arm", "lower_arm", "wrist"],
+        ["trunk", "neck", "legs"],
     )

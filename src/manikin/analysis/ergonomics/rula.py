@@ -29,7 +29,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from manikin.analysis.ergonomics._common import EPS_DEG, MethodResult, as_scores
+from manikin.analysis.ergonomics._common import (
+    EPS_DEG,
+    as_scores,
+    beyond,
+    worse_side_result,
+    wrist_twist_near_end,
+)
 from manikin.analysis.ergonomics.angles import SIDES, ErgonomicAngles
 from manikin.analysis.ergonomics.tables import RULA_A, RULA_B, RULA_C
 from manikin.analysis.ergonomics.task import Task, Thresholds
@@ -63,6 +69,19 @@ def upper_arm_score(flexion, abducted, shoulder_raised, supported) -> np.ndarray
     s = base + np.asarray(abducted, dtype=np.int16) + np.asarray(shoulder_raised, dtype=np.int16)
     s = s - np.asarray(supported, dtype=np.int16)
     return np.maximum(s, 1).astype(np.int16)
+
+
+def side_upper_arm(
+    flexion, abducted, shoulder_raised: bool, supported: bool, n: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """One side's upper arm over ``n`` frames (RULA and REBA): the position score alone and
+    the score with the adjustments (``abducted`` per frame; ``shoulder_raised`` and arm
+    ``supported`` for the whole task), capped at 6, the worksheets' top score."""
+    position = upper_arm_score(flexion, False, False, False)
+    adjusted = upper_arm_score(
+        flexion, abducted, np.full(n, shoulder_raised), np.full(n, supported)
+    )
+    return position, np.minimum(adjusted, 6)
 
 
 def lower_arm_score(elbow_flexion, across_or_out) -> np.ndarray:
@@ -201,10 +220,10 @@ def score_rula(ang: ErgonomicAngles, task: Task | None = None, thr: Thresholds |
     n = len(ang)
     mu = np.full(n, rula_muscle_score(task), dtype=np.int16)
     fo = np.full(n, rula_force_score(task), dtype=np.int16)
-    neck_tw = np.abs(ang.neck_twist) > thr.twist_deg + EPS_DEG
-    neck_sb = np.abs(ang.neck_side_bend) > thr.side_bend_deg + EPS_DEG
-    trunk_tw = np.abs(ang.trunk_twist) > thr.twist_deg + EPS_DEG
-    trunk_sb = np.abs(ang.trunk_side_bend) > thr.side_bend_deg + EPS_DEG
+    neck_tw = beyond(ang.neck_twist, thr.twist_deg)
+    neck_sb = beyond(ang.neck_side_bend, thr.side_bend_deg)
+    trunk_tw = beyond(ang.trunk_twist, thr.twist_deg)
+    trunk_sb = beyond(ang.trunk_side_bend, thr.side_bend_deg)
     seated_supported = task.seated and task.trunk_supported
     nk = neck_score(ang.neck_flexion, neck_tw, neck_sb, thr.extension_deg)
     tr = trunk_score(ang.trunk_flexion, trunk_tw, trunk_sb, seated_supported, thr.upright_deg)
@@ -231,33 +250,23 @@ def score_rula(ang: ErgonomicAngles, task: Task | None = None, thr: Thresholds |
         "muscle_use": mu,
         "force": fo,
     }
-    grands, keys = [], []
+    grands, score_cs = [], []
     for s in SIDES:
         a = ang.side(s)
         supported, raised = task.side(s)
         abducted = a.upper_arm_abduction > thr.abduction_deg + EPS_DEG
-        ua = upper_arm_score(
-            a.upper_arm_flexion, abducted, np.full(n, raised), np.full(n, supported)
-        )
-        ua = np.minimum(ua, 6)
+        ua_position, ua = side_upper_arm(a.upper_arm_flexion, abducted, raised, supported, n)
         across = a.hand_lateral_m < 0
         out = a.hand_out_m > thr.out_to_side_m
         la = lower_arm_score(a.elbow_flexion, across | out)
-        deviated = np.abs(a.wrist_deviation) > thr.wrist_deviation_deg + EPS_DEG
+        deviated = beyond(a.wrist_deviation, thr.wrist_deviation_deg)
         w = wrist_score(a.wrist_flexion, deviated, thr.wrist_neutral_deg)
-        lo, hi = a.twist_range
-        fr = thr.wrist_twist_end_fraction
-        near_end = ((a.wrist_twist >= fr * hi - EPS_DEG) & (hi > 0)) | (
-            (a.wrist_twist <= fr * lo + EPS_DEG) & (lo < 0)
-        )
-        wt = wrist_twist_score(near_end)
+        wt = wrist_twist_score(wrist_twist_near_end(a, thr))
         r = rula_from_parts(ua, la, w, wt, nk, tr, lg, mu, fo)
         steps.update(
             {
                 # step 1 / 1a
-                f"{s}.upper_arm_position": upper_arm_score(
-                    a.upper_arm_flexion, False, False, False
-                ),
+                f"{s}.upper_arm_position": ua_position,
                 f"{s}.shoulder_raised": np.full(n, raised, dtype=i8),
                 f"{s}.upper_arm_abducted": abducted.astype(i8),
                 f"{s}.arm_supported": np.full(n, supported, dtype=i8),
@@ -282,20 +291,14 @@ def score_rula(ang: ErgonomicAngles, task: Task | None = None, thr: Thresholds |
         steps["posture_b"] = r["posture_b"]
         steps["score_d"] = r["score_d"]
         grands.append(r["grand"])
-        keys.append(r["grand"].astype(np.int32) * 100 + r["score_c"])
-    g = np.stack(grands)
+        score_cs.append(r["score_c"])
     # worse side: higher grand score; on a tie the higher score C (wrist and arm), then left
-    worst = np.argmax(np.stack(keys), axis=0).astype(np.int16)
-    score = g.max(axis=0).astype(np.int16)
-    return MethodResult(
-        method="rula",
-        steps=steps,
-        score=score,
-        worst_side=worst,
-        action_level=rula_action_level(score),
-        parts={
-            "left": ["left.upper_arm", "left.lower_arm", "left.wrist", "left.wrist_twist"],
-            "right": ["right.upper_arm", "right.lower_arm", "right.wrist", "right.wrist_twist"],
-            "shared": ["neck", "trunk", "legs"],
-        },
+    return worse_side_result(
+        "rula",
+        steps,
+        grands,
+        score_cs,
+        rula_action_level,
+        ["upper_arm", "lower_arm", "wrist", "wrist_twist"],
+        ["neck", "trunk", "legs"],
     )
