@@ -33,31 +33,29 @@ import argparse
 import json
 import re
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from manikin.constraints.stage import ConstraintStage, Contacts
-from manikin.control.plant import FirstOrderPlant
-from manikin.errors import ManikinError
 from manikin.experiments.common import (
     MinJerkPath,
     OrientationPath,
-    RecordingStage,
     check_outputs,
     constraint_metrics,
+    experiment_cli,
     frame_placement,
     joint_gains,
     pair_force,
+    phase_force_stats,
     pyplot,
+    simulate_recorded,
     standing_ports,
 )
 from manikin.model.loading import Model, load_model
 from manikin.ports.frame_ports import Orientation, Port, Position
 from manikin.scene.collision import CollisionChecker
-from manikin.sim.simulation import simulate
 
 CASES = ("double_collision", "self_collision")
 T_MEET = 0.8  # s, targets in front of the body
@@ -184,19 +182,17 @@ def run_case(
     """Simulate one case; {"json", "traj", "series", "records"}.  ``seed`` ≠ 0 perturbs the
     final targets by up to ±5 mm (np.random.default_rng(seed))."""
     model, ports, stage, q0, info = setup(case, seed=seed)
-    rec = RecordingStage(stage, max_records=record_qp, every=record_every) if record_qp else None
-    t0 = time.perf_counter()
-    traj = simulate(
+    traj, wall, records = simulate_recorded(
         model,
         ports,
-        constraints=rec if rec is not None else stage,
+        stage,
+        q0,
         dt=dt,
         duration=duration,
-        q0=q0,
-        plant=FirstOrderPlant(B_a=0.1),
         progress=progress,
+        record_qp=record_qp,
+        record_every=record_every,
     )
-    wall = time.perf_counter() - t0
     m = constraint_metrics(model, traj)
     rx = re.compile(info["driven"])
     force = pair_force(traj, lambda s: s.startswith("contact:") and bool(rx.match(s[8:])))
@@ -210,9 +206,7 @@ def run_case(
         "driven_pair_closest": pair_names[int(np.argmin(D.min(axis=0)))],
         "driven_pairs": len(pair_names),
         "pushing_phase_s": [round(T_PUSH + T_SETTLE, 9), duration],
-        "mean_contact_force_n": float(force[push].mean()) if push.any() else float("nan"),
-        "min_contact_force_pushing_n": float(force[push].min()) if push.any() else float("nan"),
-        "max_contact_force_n": float(force.max(initial=0.0)),
+        **phase_force_stats(force, push, "pushing"),
         "final_hand_target_error_m": {
             p.name: float(np.linalg.norm(traj.e[p.name][-1]))
             for p in ports
@@ -221,7 +215,7 @@ def run_case(
         "wall_time_s": wall,
     }
     series = {"t": traj.t, "driven_min_distance": dmin, "force": force}
-    return {"json": out, "traj": traj, "series": series, "records": rec.records if rec else []}
+    return {"json": out, "traj": traj, "series": series, "records": records}
 
 
 def run(*, dt: float = 1e-3, duration: float = 2.5, seed: int = 0, progress: bool = False):
@@ -282,20 +276,15 @@ def result(*, dt: float = 1e-3, duration: float = 2.5, seed: int = 0) -> dict[st
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--json", action="store_true", help="print one JSON document on stdout")
-    ap.add_argument("--out", type=Path, help="directory for collisions.png/.json and <case>.npz")
-    ap.add_argument("--dt", type=float, default=1e-3, help="time step [s]")
-    ap.add_argument("--duration", type=float, default=2.5, help="simulated time per case [s]")
-    ap.add_argument("--seed", type=int, default=0, help="0: nominal targets; else ±5 mm")
-    ap.add_argument("--overwrite", action="store_true", help="replace existing output files")
-    ap.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
-    a = ap.parse_args(argv)
-    try:
-        return _main(a)
-    except ManikinError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    return experiment_cli(
+        argv,
+        __doc__.split("\n\n")[0],
+        _main,
+        out_help="directory for collisions.png/.json and <case>.npz",
+        duration=2.5,
+        duration_help="simulated time per case [s]",
+        seed_help="0: nominal targets; else ±5 mm",
+    )
 
 
 def _main(a: argparse.Namespace) -> int:

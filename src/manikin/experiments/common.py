@@ -9,14 +9,19 @@
 * :func:`constraint_metrics` — penetration, joint-limit violation, complementarity, energy
   residual of a recorded run;
 * :func:`capsule_lowest_z` — the lowest point of a robot capsule (the hand's height);
-* :func:`check_outputs` / :func:`plot_path` — refuse to overwrite files, Agg backend.
+* :func:`check_outputs` / :func:`plot_path` — refuse to overwrite files, Agg backend;
+* :func:`simulate_recorded`, :func:`phase_force_stats`, :func:`experiment_cli` — the run, the
+  contact-force figures of a phase and the command line that both experiments share.
 
 Units: m, rad, s, N.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import argparse
+import sys
+import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,7 +30,7 @@ import numpy as np
 import pinocchio as pin
 
 from manikin.constraints.stage import JointLimits
-from manikin.errors import InvalidInputError
+from manikin.errors import InvalidInputError, ManikinError
 from manikin.model.loading import Model
 from manikin.sim.trajectory import Trajectory, energy_balance
 
@@ -345,3 +350,81 @@ def joint_gains(model: Model, default: float, **by_prefix: float) -> np.ndarray:
                 K[pm.joints[j].idx_v : pm.joints[j].idx_v + pm.joints[j].nv] = float(val)
                 break
     return K
+
+
+def simulate_recorded(
+    model: Model,
+    ports: list,
+    stage: Any,
+    q0: np.ndarray,
+    *,
+    dt: float,
+    duration: float,
+    progress: bool,
+    record_qp: int,
+    record_every: int,
+    scene: Any = None,
+) -> tuple[Trajectory, float, list[QPInstance]]:
+    """Simulate ``ports`` on ``model`` from ``q0`` through the constraint ``stage`` with a
+    first-order plant (B_a = 0.1), time step ``dt`` [s] for ``duration`` [s]; with
+    ``record_qp > 0`` up to that many solved QPs are kept, every ``record_every``-th one (see
+    :class:`RecordingStage`).  Returns the trajectory, the wall time of the simulation [s] and
+    the recorded QPs."""
+    from manikin.control.plant import FirstOrderPlant
+    from manikin.sim.simulation import simulate
+
+    rec = RecordingStage(stage, max_records=record_qp, every=record_every) if record_qp else None
+    t0 = time.perf_counter()
+    traj = simulate(
+        model,
+        ports,
+        scene=scene,
+        constraints=rec if rec is not None else stage,
+        dt=dt,
+        duration=duration,
+        q0=q0,
+        plant=FirstOrderPlant(B_a=0.1),
+        progress=progress,
+    )
+    wall = time.perf_counter() - t0
+    return traj, wall, rec.records if rec else []
+
+
+def phase_force_stats(force: np.ndarray, phase: np.ndarray, name: str) -> dict[str, float]:
+    """The contact force Σλ [N] (per sample, ``force``): its mean and minimum over the samples
+    of ``phase`` (NaN when there are none; the minimum's key names the phase,
+    ``min_contact_force_<name>_n``) and its maximum over the run (0 when empty)."""
+    return {
+        "mean_contact_force_n": float(force[phase].mean()) if phase.any() else float("nan"),
+        f"min_contact_force_{name}_n": float(force[phase].min()) if phase.any() else float("nan"),
+        "max_contact_force_n": float(force.max(initial=0.0)),
+    }
+
+
+def experiment_cli(
+    argv: list[str] | None,
+    description: str,
+    body: Callable[[argparse.Namespace], int],
+    *,
+    out_help: str,
+    duration: float,
+    duration_help: str,
+    seed_help: str,
+) -> int:
+    """The command line of an experiment: ``--json``, ``--out``, ``--dt``, ``--duration``,
+    ``--seed``, ``--overwrite``, ``--no-progress``; runs ``body`` on the parsed arguments and
+    turns a :class:`~manikin.errors.ManikinError` into ``error: …`` on stderr and exit code 2."""
+    ap = argparse.ArgumentParser(description=description)
+    ap.add_argument("--json", action="store_true", help="print one JSON document on stdout")
+    ap.add_argument("--out", type=Path, help=out_help)
+    ap.add_argument("--dt", type=float, default=1e-3, help="time step [s]")
+    ap.add_argument("--duration", type=float, default=duration, help=duration_help)
+    ap.add_argument("--seed", type=int, default=0, help=seed_help)
+    ap.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    a = ap.parse_args(argv)
+    try:
+        return body(a)
+    except ManikinError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2

@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -38,23 +37,24 @@ import numpy as np
 import pinocchio as pin
 
 from manikin.constraints.stage import ConstraintStage, Contacts
-from manikin.control.plant import FirstOrderPlant
-from manikin.errors import ManikinError
 from manikin.experiments.common import (
     MinJerkPath,
-    RecordingStage,
     capsule_lowest_z,
     check_outputs,
     constraint_metrics,
+    experiment_cli,
     find_geometry,
+    frame_placement,
     joint_gains,
     pair_force,
+    phase_force_stats,
     pyplot,
+    simulate_recorded,
+    standing_ports,
 )
 from manikin.model.loading import Model, load_model
-from manikin.ports.frame_ports import Orientation, Port, Pose6D, Position, Posture
+from manikin.ports.frame_ports import Orientation, Port, Position
 from manikin.scene.description import Scene, load_scene
-from manikin.sim.simulation import simulate
 from manikin.sim.trajectory import Trajectory
 
 LEAN_DEPTH = 0.03  # m, how far under the table surface the hand's final target is
@@ -81,19 +81,17 @@ def setup(
     model = load_model("manikin_m50") if model is None else model
     scene = load_scene("table") if scene is None else scene
     q0 = model.neutral().copy()
-    pm = model.model
-    data = pm.createData()
-    pin.framesForwardKinematics(pm, data, q0)
+    X0 = frame_placement(model, q0, "right_palm")
     lean = scene.marker("lean_right").translation.copy()
     table_z = float(scene.marker("table_top").translation[2])
-    p0 = data.oMf[pm.getFrameId("right_palm")].translation.copy()
+    p0 = X0.translation.copy()
     above = lean + np.array([0.0, 0.0, ABOVE])
     low = lean - np.array([0.0, 0.0, LEAN_DEPTH])
     path = MinJerkPath([p0, LIFT, above, low], [0.0, T_LIFT, T_OVER, T_DOWN])
     hand = Position(
         model, "right_palm", path, velocity=path.velocity, K=HAND_K, B_c=HAND_BC, name="hand"
     )
-    R0 = data.oMf[pm.getFrameId("right_palm")].rotation.copy()
+    R0 = X0.rotation.copy()
     turn = MinJerkPath(
         [pin.log3(R0.T @ PALM_DOWN) * 0.0, pin.log3(R0.T @ PALM_DOWN)], [0.0, T_OVER]
     )
@@ -106,17 +104,6 @@ def setup(
         B_c=PALM_BC,
         name="palm",
     )
-    feet = [
-        Pose6D(
-            model,
-            f,
-            data.oMf[pm.getFrameId(f)].copy(),
-            K=FEET_K,
-            B_c=FEET_BC,
-            name=f,
-        )
-        for f in ("left_foot", "right_foot")
-    ]
     # trunk side bend and twist stiffer than flexion: the manikin leans forward over the table
     k = joint_gains(
         model,
@@ -127,7 +114,14 @@ def setup(
         thoracic_rotation=TWIST_K,
         head=TWIST_K / 3,
     )
-    posture = Posture(model, q0, K=k, B_c=POSTURE_BC / POSTURE_K * k)
+    standing = standing_ports(
+        model,
+        q0,
+        feet_k=FEET_K,
+        feet_bc=FEET_BC,
+        posture_k=k,
+        posture_bc=POSTURE_BC / POSTURE_K * k,
+    )
     contacts = Contacts.from_scene(
         model, scene, self_collision=True, activation_distance=ACTIVATION
     )
@@ -143,7 +137,7 @@ def setup(
         "hand_target_final": low.tolist(),
         "path": path,
     }
-    return model, scene, [hand, palm, *feet, posture], stage, q0, info
+    return model, scene, [hand, palm, *standing], stage, q0, info
 
 
 def hand_series(model: Model, traj: Trajectory, info: dict[str, Any]) -> dict[str, np.ndarray]:
@@ -198,20 +192,18 @@ def run(
         rng = np.random.default_rng(seed)
         path = info["path"]
         path.points[1:, :2] += rng.uniform(-0.002, 0.002, size=2)
-    rec = RecordingStage(stage, max_records=record_qp, every=record_every) if record_qp else None
-    t0 = time.perf_counter()
-    traj = simulate(
+    traj, wall, records = simulate_recorded(
         model,
         ports,
+        stage,
+        q0,
         scene=scene,
-        constraints=rec if rec is not None else stage,
         dt=dt,
         duration=duration,
-        q0=q0,
-        plant=FirstOrderPlant(B_a=0.1),
         progress=progress,
+        record_qp=record_qp,
+        record_every=record_every,
     )
-    wall = time.perf_counter() - t0
     m = constraint_metrics(model, traj)
     hs = hand_series(model, traj, info)
     table_z = info["table_z"]
@@ -234,9 +226,7 @@ def run(
         "final_hand_height_m": float(hs["hand_z"][-1]),
         **m,
         "leaning_phase_s": [T_DOWN + T_SETTLE, duration],
-        "mean_contact_force_n": float(f_table[lean].mean()) if lean.any() else float("nan"),
-        "min_contact_force_leaning_n": float(f_table[lean].min()) if lean.any() else float("nan"),
-        "max_contact_force_n": float(f_table.max(initial=0.0)),
+        **phase_force_stats(f_table, lean, "leaning"),
         "hand_spring_force_final_n": float(np.linalg.norm(traj.W["hand"][-1])),
         "first_table_contact_s": round(float(traj.t[np.argmax(f_table > 0)]), 9)
         if np.any(f_table > 0)
@@ -251,7 +241,7 @@ def run(
         "target_z": np.array([info["path"](t)[2] for t in traj.t]),
         "force": f_table,
     }
-    return {"json": out, "traj": traj, "series": series, "records": rec.records if rec else []}
+    return {"json": out, "traj": traj, "series": series, "records": records}
 
 
 def plot(series: dict[str, np.ndarray], path: Path) -> None:
@@ -303,20 +293,15 @@ def result(*, dt: float = 1e-3, duration: float = 3.5, seed: int = 0) -> dict[st
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--json", action="store_true", help="print one JSON document on stdout")
-    ap.add_argument("--out", type=Path, help="directory for lean_on_table.png / .npz / .json")
-    ap.add_argument("--dt", type=float, default=1e-3, help="time step [s]")
-    ap.add_argument("--duration", type=float, default=3.5, help="simulated time [s]")
-    ap.add_argument("--seed", type=int, default=0, help="0: nominal lean point; else ±2 mm")
-    ap.add_argument("--overwrite", action="store_true", help="replace existing output files")
-    ap.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
-    a = ap.parse_args(argv)
-    try:
-        return _main(a)
-    except ManikinError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    return experiment_cli(
+        argv,
+        __doc__.split("\n\n")[0],
+        _main,
+        out_help="directory for lean_on_table.png / .npz / .json",
+        duration=3.5,
+        duration_help="simulated time [s]",
+        seed_help="0: nominal lean point; else ±2 mm",
+    )
 
 
 def _main(a: argparse.Namespace) -> int:
