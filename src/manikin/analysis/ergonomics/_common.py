@@ -33,6 +33,12 @@ def as_scores(name: str, x, lo: int, hi: int) -> np.ndarray:
     return a
 
 
+def as_score_list(ranges: Sequence[tuple[str, int, int]], values: Sequence) -> list[np.ndarray]:
+    """:func:`as_scores` of each of ``values`` with its ``(name, lo, hi)`` in ``ranges``, in
+    order (the first value out of its range raises)."""
+    return [as_scores(name, x, lo, hi) for (name, lo, hi), x in zip(ranges, values, strict=True)]
+
+
 @dataclass
 class MethodResult:
     """Every step of one method, per frame.

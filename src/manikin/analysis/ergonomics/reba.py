@@ -30,7 +30,7 @@ import numpy as np
 
 from manikin.analysis.ergonomics._common import (
     EPS_DEG,
-    as_scores,
+    as_score_list,
     beyond,
     worse_side_result,
     wrist_twist_near_end,
@@ -110,6 +110,20 @@ def reba_action_level(score) -> np.ndarray:
     return np.searchsorted(np.array([1, 3, 7, 10]), s, side="left").astype(np.int16)
 
 
+#: The range of each part score of the REBA worksheet: (name, lowest, highest).
+REBA_SCORE_RANGES = (
+    ("trunk", 1, 5),
+    ("neck", 1, 3),
+    ("legs", 1, 4),
+    ("upper arm", 1, 6),
+    ("lower arm", 1, 2),
+    ("wrist", 1, 3),
+    ("load/force", 0, 3),
+    ("coupling", 0, 3),
+    ("activity", 0, 3),
+)
+
+
 def reba_from_parts(
     trunk, neck, legs, upper_arm, lower_arm, wrist, load=0, coupling=0, activity=0
 ) -> dict[str, np.ndarray]:
@@ -118,15 +132,10 @@ def reba_from_parts(
     Returns table_a, score_a = table_a + load, table_b, score_b = table_b + coupling,
     table_c, reba = table_c + activity, action_level.
     """
-    t = as_scores("trunk", trunk, 1, 5)
-    n = as_scores("neck", neck, 1, 3)
-    lg = as_scores("legs", legs, 1, 4)
-    ua = as_scores("upper arm", upper_arm, 1, 6)
-    la = as_scores("lower arm", lower_arm, 1, 2)
-    w = as_scores("wrist", wrist, 1, 3)
-    ld = as_scores("load/force", load, 0, 3)
-    cp = as_scores("coupling", coupling, 0, 3)
-    ac = as_scores("activity", activity, 0, 3)
+    t, n, lg, ua, la, w, ld, cp, ac = as_score_list(
+        REBA_SCORE_RANGES,
+        (trunk, neck, legs, upper_arm, lower_arm, wrist, load, coupling, activity),
+    )
     ta = REBA_A[t - 1, n - 1, lg - 1].astype(np.int16)
     tb = REBA_B[ua - 1, la - 1, w - 1].astype(np.int16)
     sa = ta + ld
@@ -222,11 +231,10 @@ def score_reba(ang: ErgonomicAngles, task: Task | None = None, thr: Thresholds |
                 f"{s}.wrist_deviated_or_twisted": dev_tw.astype(i8),
                 f"{s}.wrist": w,
                 # steps 10-12, Table C, + activity
-                f"{s}.table_b": r["table_b"],
-                f"{s}.score_b": r["score_b"],
-                f"{s}.table_c": r["table_c"],
-                f"{s}.reba": r["reba"],
-                f"{s}.action_level": r["action_level"],
+                **{
+                    f"{s}.{k}": r[k]
+                    for k in ("table_b", "score_b", "table_c", "reba", "action_level")
+                },
             }
         )
         steps["table_a"] = r["table_a"]

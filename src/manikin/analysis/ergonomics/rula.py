@@ -31,6 +31,7 @@ import numpy as np
 
 from manikin.analysis.ergonomics._common import (
     EPS_DEG,
+    as_score_list,
     as_scores,
     beyond,
     worse_side_result,
@@ -150,6 +151,20 @@ def rula_action_level(grand) -> np.ndarray:
     return ((np.minimum(g, 7) + 1) // 2).astype(np.int16)
 
 
+#: The range of each part score of the RULA worksheet: (name, lowest, highest).
+RULA_SCORE_RANGES = (
+    ("upper arm", 1, 6),
+    ("lower arm", 1, 3),
+    ("wrist", 1, 4),
+    ("wrist twist", 1, 2),
+    ("neck", 1, 6),
+    ("trunk", 1, 6),
+    ("legs", 1, 2),
+    ("muscle use", 0, 1),
+    ("force/load", 0, 3),
+)
+
+
 def rula_from_parts(
     upper_arm,
     lower_arm,
@@ -170,15 +185,10 @@ def rula_from_parts(
     (Table C) and action_level. Scores outside the worksheet ranges raise
     :class:`~.errors.ErgonomicsInputError`.
     """
-    ua = as_scores("upper arm", upper_arm, 1, 6)
-    la = as_scores("lower arm", lower_arm, 1, 3)
-    w = as_scores("wrist", wrist, 1, 4)
-    wt = as_scores("wrist twist", wrist_twist, 1, 2)
-    nk = as_scores("neck", neck, 1, 6)
-    tr = as_scores("trunk", trunk, 1, 6)
-    lg = as_scores("legs", legs, 1, 2)
-    mua = as_scores("muscle use", muscle_use_a, 0, 1)
-    fa = as_scores("force/load", force_a, 0, 3)
+    ua, la, w, wt, nk, tr, lg, mua, fa = as_score_list(
+        RULA_SCORE_RANGES,
+        (upper_arm, lower_arm, wrist, wrist_twist, neck, trunk, legs, muscle_use_a, force_a),
+    )
     mub = mua if muscle_use_b is None else as_scores("muscle use", muscle_use_b, 0, 1)
     fb = fa if force_b is None else as_scores("force/load", force_b, 0, 3)
     pa = RULA_A[ua - 1, la - 1, w - 1, wt - 1].astype(np.int16)
@@ -282,10 +292,7 @@ def score_rula(ang: ErgonomicAngles, task: Task | None = None, thr: Thresholds |
                 f"{s}.wrist": w,
                 f"{s}.wrist_twist": wt,
                 # steps 5-8: Table A, + muscle use + force = score C; Table C
-                f"{s}.posture_a": r["posture_a"],
-                f"{s}.score_c": r["score_c"],
-                f"{s}.grand": r["grand"],
-                f"{s}.action_level": r["action_level"],
+                **{f"{s}.{k}": r[k] for k in ("posture_a", "score_c", "grand", "action_level")},
             }
         )
         steps["posture_b"] = r["posture_b"]
