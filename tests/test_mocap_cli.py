@@ -96,3 +96,39 @@ def test_model_option_percentile_manikin_versus_scaled(tmp_path):
     # the subject-scaled manikin follows the legs better than the percentile one
     for seg in ("seg:left_thigh", "seg:right_thigh", "seg:right_shank"):
         assert auto["segment_error_mm"][seg]["median"] < fixed["segment_error_mm"][seg]["median"]
+
+
+def test_cli_mocap_overwrite_replaces_only_its_own_files(tmp_path, capsys):
+    """--overwrite rewrites the four output files and leaves a user's other files (and
+    sub-folders) in the output folder untouched; without it, an existing output is refused."""
+    from manikin.inputs.mocap.run import OUTPUT_FILES
+
+    out = tmp_path / "run"
+    (out / "mine").mkdir(parents=True)
+    (out / "notes.txt").write_text("my notes")
+    (out / "mine" / "data.csv").write_text("1,2,3")
+    (out / "summary.json").write_text("old summary")
+    args = ["mocap", str(C3D), "--end", "0.2", "--out", str(out), "--no-progress"]
+    assert main(args) == 2  # summary.json exists: refused, named, nothing written
+    err = capsys.readouterr().err
+    assert "summary.json" in err and "--overwrite" in err
+    assert (out / "summary.json").read_text() == "old summary"
+    assert not (out / "trajectory.npz").exists()
+    assert main([*args, "--overwrite"]) == 0
+    capsys.readouterr()
+    assert {p.name for p in out.iterdir()} == {*OUTPUT_FILES, "notes.txt", "mine"}
+    assert (out / "notes.txt").read_text() == "my notes"
+    assert (out / "mine" / "data.csv").read_text() == "1,2,3"
+    s = json.loads((out / "summary.json").read_text())
+    assert s["recording"]["frames"] == len(Trajectory.load(out / "trajectory.npz"))
+    # an output folder with other files but none of ours needs no --overwrite
+    out2 = tmp_path / "run2"
+    out2.mkdir()
+    (out2 / "keep.txt").write_text("k")
+    assert main(["mocap", str(C3D), "--end", "0.1", "--out", str(out2), "--no-progress"]) == 0
+    assert (out2 / "keep.txt").read_text() == "k" and (out2 / "trajectory.npz").exists()
+    # --out naming a file is refused
+    f = tmp_path / "afile"
+    f.write_text("x")
+    assert main(["mocap", str(C3D), "--end", "0.1", "--out", str(f), "--no-progress"]) == 2
+    assert "not a folder" in capsys.readouterr().err and f.read_text() == "x"

@@ -172,7 +172,8 @@ def test_calibration_recovers_stature_lengths_and_offsets(truth, ms):
 def test_tracking_synthetic_motion_to_a_millimetre_with_exact_energy_balance(truth, ms):
     rec, Q = synthetic(truth)
     cal = calibrate(rec, ms)
-    tr = track(rec, cal, options=TrackingOptions())
+    # h = 5 ms (2 sub-steps at 100 Hz); the default h = 10 ms gives max 1.02 mm (docs/mocap.md §8)
+    tr = track(rec, cal, options=TrackingOptions(substeps=2))
     err = tr.channels["marker_error"]
     assert np.nanmax(err) <= 1e-3, np.nanmax(err)
     assert tr.channels["joint_limit_violation"].max() <= 1e-6

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -148,6 +147,7 @@ def summarize(traj: Trajectory, threshold: float = 0.03) -> dict[str, Any]:
     }
     eb = mocap_energy_balance(traj)
     out["energy_balance"] = eb.as_dict()
+    out["energy_balance"]["hold_steps_creating_energy"] = meta.get("hold_steps_creating_energy")
     cpu = meta.get("cpu_time_s")
     wall = meta.get("wall_time_s")
     dur = float(traj.t[-1] - traj.t[0])
@@ -226,6 +226,31 @@ def _html(
         v.save_html(path, overwrite=overwrite)
 
 
+#: The files ``run_mocap`` writes into ``out`` (``--overwrite`` replaces these and nothing else).
+OUTPUT_FILES = ("trajectory.npz", "summary.json", "tracking_error.png", "joint_angles.png")
+
+
+def _check_out(outp: Path, overwrite: bool) -> None:
+    """``out`` must be a folder (or not exist); without ``overwrite`` none of
+    :data:`OUTPUT_FILES` may be in it already.  Other files in it are never touched."""
+    if outp.exists() and not outp.is_dir():
+        raise OutputExistsError(
+            f"--out {str(outp)!r} is a file, not a folder; choose a folder for the outputs."
+        )
+    mine = [n for n in OUTPUT_FILES if (outp / n).exists()]
+    if mine and not overwrite:
+        raise OutputExistsError(
+            f"output folder {str(outp)!r} already holds {', '.join(mine)}; pass --overwrite to "
+            "replace these files (only these: other files in the folder are kept) or choose "
+            "another --out."
+        )
+    for n in mine:
+        if (outp / n).is_dir():
+            raise OutputExistsError(
+                f"{str(outp / n)!r} is a folder; move it away, the mocap output needs that name."
+            )
+
+
 def run_mocap(
     path: str | os.PathLike,
     *,
@@ -247,11 +272,8 @@ def run_mocap(
     from manikin.inputs.mocap import read_recording
 
     outp = Path(out) if out is not None else None
-    if outp is not None and outp.exists() and not overwrite:
-        raise OutputExistsError(
-            f"output folder {str(outp)!r} exists; pass --overwrite to replace it or choose "
-            "another --out."
-        )
+    if outp is not None:
+        _check_out(outp, overwrite)
     htmlp = Path(html) if html is not None else None
     if htmlp is not None and htmlp.exists() and not overwrite:
         raise OutputExistsError(
@@ -306,10 +328,8 @@ def run_mocap(
     summary = {"recording": rec.summary(), **summary, **summarize(traj)}
     from manikin._json import json_safe
 
-    if outp is not None:
-        if outp.exists():
-            shutil.rmtree(outp)
-        outp.mkdir(parents=True)
+    if outp is not None:  # only OUTPUT_FILES are (re)written: a user's other files stay
+        outp.mkdir(parents=True, exist_ok=True)
         traj.save(outp / "trajectory.npz")
         summary["plots"] = _plots(traj, outp, summary)
         (outp / "summary.json").write_text(

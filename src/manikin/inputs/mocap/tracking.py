@@ -42,6 +42,7 @@ from manikin.constraints.stage import ConstraintStage, Contacts
 from manikin.control.step import ControlStep
 from manikin.errors import InfeasibleMovementWarning, InvalidInputError
 from manikin.inputs.mocap.calibration import Calibration
+from manikin.inputs.mocap.floor import FloorPlane
 from manikin.inputs.mocap.markerset import data_dir
 from manikin.inputs.mocap.recording import Recording
 from manikin.model.loading import Model
@@ -140,6 +141,13 @@ class ClusterGroup:
         self._q = np.zeros(model.nq)
         self.generation = 0
         self.accel = "numba" if _njit is not None else "numpy"
+        self._extra_joints: list[int] = []
+
+    def add_joints(self, joints: list[int]) -> list[int]:
+        """Also compute the placements (``H``) of these joints; returns their rows in ``H``."""
+        self._extra_joints = sorted(set(self._extra_joints) | {int(j) for j in joints})
+        self._build()
+        return [self.joints.index(int(j)) for j in joints]
 
     def add(self, port: MarkerCluster) -> int:
         """Register ``port``; returns its first marker index."""
@@ -150,7 +158,7 @@ class ClusterGroup:
 
     def _build(self) -> None:
         pm = self.model.model
-        joints = sorted({p.joint_id for p in self.ports})
+        joints = sorted({p.joint_id for p in self.ports} | set(self._extra_joints))
         self.joints = joints
         g_of = {j: g for g, j in enumerate(joints)}
         self.gidx = np.array([g_of[p.joint_id] for p in self.ports for _ in p.markers], np.int64)
@@ -181,9 +189,9 @@ class ClusterGroup:
         key = (id(data), float(t))
         if self._key == key and np.array_equal(self._q, q):
             return
-        oMi = data.oMi
+        oMi = data.oMi.tolist()  # one boost call; per-element access costs ~1 µs per joint
         for g, j in enumerate(self.joints):
-            self.H[g] = oMi[j].homogeneous
+            self.H[g] = oMi[j].np
         dt = float(t) - self.t0[0]  # every port of a run shares one interval start
         _cluster_kernel(
             self.H,
@@ -296,21 +304,52 @@ class MarkerCluster(Port):
 
 @dataclass
 class TrackingOptions:
-    """Gains [N/m, N·s/m], sub-steps per recorded frame, constraint options."""
+    """Gains [N/m, N·s/m], sub-steps per recorded frame, constraint options.
+
+    ``spring="midpoint"`` (default) evaluates each marker spring at the middle of the step,
+    linearised: ``W = K(e + ½h u) + B_c u`` (u = r − J v), which is the explicit port law with
+    the damping ``B_c + ½hK`` in the closed loop — stable for every step h on the first-order
+    plant (the explicit one needs h < 2B_c/K) and free of the first-order sample-and-hold defect
+    (docs/mocap.md §5).  ``"explicit"``: ``W = Ke + B_c u`` at the step's start.
+    ``floor="plane"`` (default): :class:`~manikin.inputs.mocap.floor.FloorPlane` (two exact rows
+    per capsule); ``"box"``: the scene's floor slab through the collision checker; ``False``: no
+    floor.  ``balance=True`` adds :class:`manikin.constraints.balance.Balance` (CoM inside the
+    feet's support polygon shrunk by ``balance_margin``; no rows while no foot touches).
+    """
 
     K: float = DEFAULT_K
     B_c: float = DEFAULT_B_C
     B_a: float = 0.01  # joint damping of the first-order plant [N·m·s/rad] (eq. 1)
     substeps: int | None = None  # per recorded frame; None: the fewest with h ≤ max_step_s
-    max_step_s: float = 0.0025
+    max_step_s: float = 0.01
+    spring: str = "midpoint"
     joint_limits: bool = True
-    floor: bool = True
+    floor: bool | str = "plane"
     self_collision: bool = False
     activation_distance: float = 0.03
+    balance: bool = False
+    balance_margin: float = 0.0
     settle_s: float = 1.0
     infeasible_error_m: float = 0.03
     progress: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
+
+
+class _BalanceInFlight:
+    """:class:`~manikin.constraints.balance.Balance` that gives no rows while no foot touches
+    the floor (a jump: there is no support polygon to stay over)."""
+
+    def __init__(self, balance: Any) -> None:
+        self.balance = balance
+
+    def rows(self, q: np.ndarray, v_free: np.ndarray, h: float) -> Any:
+        from manikin.constraints.balance import FeetNotOnFloorError
+        from manikin.constraints.stage import ConstraintRows
+
+        try:
+            return self.balance.rows(q, v_free, h)
+        except FeetNotOnFloorError:
+            return ConstraintRows.empty(self.balance.nv)
 
 
 def _safe_step(
@@ -367,6 +406,304 @@ def _intervals(track: np.ndarray, rate: float) -> tuple[np.ndarray, np.ndarray]:
     return np.nan_to_num(slope), act
 
 
+def _n_substeps(recording: Recording, opt: TrackingOptions) -> int:
+    if opt.substeps is None:
+        return max(1, int(np.ceil(1.0 / (recording.rate * opt.max_step_s) - 1e-9)))
+    n = int(opt.substeps)
+    if n < 1:
+        raise InvalidInputError(f"substeps must be ≥ 1, got {opt.substeps!r}.")
+    return n
+
+
+def _check_options(recording: Recording, opt: TrackingOptions) -> None:
+    if recording.kind != "markers":
+        raise InvalidInputError(
+            f"{recording.source}: track() needs marker tracks (C3D); for BVH joint channels use "
+            "manikin.inputs.mocap.retarget."
+        )
+    if opt.spring not in ("midpoint", "explicit"):
+        raise InvalidInputError(f"spring must be 'midpoint' or 'explicit', got {opt.spring!r}.")
+    if opt.floor not in (True, False, "plane", "box"):
+        raise InvalidInputError(f"floor must be 'plane', 'box' or False, got {opt.floor!r}.")
+
+
+def _cluster_ports(
+    calibration: Calibration, opt: TrackingOptions, h: float
+) -> tuple[list[MarkerCluster], ClusterGroup]:
+    """One MarkerCluster per marker-set segment; in the step their damping is B_c + ½hK for the
+    midpoint spring (``p.b`` keeps the physical B_c, ``p.b_step`` the one in the step)."""
+    model = calibration.model
+    group = ClusterGroup(model)
+    b_step = opt.B_c + (0.5 * h * opt.K if opt.spring == "midpoint" else 0.0)
+    ports: list[MarkerCluster] = []
+    for s in calibration.markerset.segments:
+        mk = [m for m in s.markers if m in calibration.offsets]
+        if not mk:
+            continue
+        off = np.array([calibration.offsets[m][2] for m in mk])
+        jid = calibration.offsets[mk[0]][1]
+        p = MarkerCluster(
+            model, s.body, jid, mk, off, K=opt.K, B_c=b_step, name=f"seg:{s.name}", group=group
+        )
+        p.b = float(opt.B_c)
+        p.b_step = float(b_step)
+        ports.append(p)
+    return ports, group
+
+
+def _stage(
+    model: Model, scene: str | Scene | None, opt: TrackingOptions, group: ClusterGroup | None = None
+) -> ConstraintStage:
+    """Joint limits, the floor (FloorPlane rows or the scene's floor box), the scene's
+    obstacles, and Balance if asked."""
+    plane = opt.floor in (True, "plane")
+    sc = tracking_scene(scene, opt.floor == "box")
+    contacts = None
+    if sc is not None:
+        contacts = Contacts.from_scene(
+            model,
+            sc,
+            self_collision=opt.self_collision,
+            activation_distance=opt.activation_distance,
+        )
+    extra: list[Any] = []
+    if plane:
+        fp = FloorPlane(model, activation_distance=opt.activation_distance)
+        if group is not None:
+            fp.share(group)  # the step's kinematics at the same q (one pass per step)
+        extra.append(fp)
+    if opt.balance:
+        from manikin.constraints.balance import Balance
+
+        extra.append(_BalanceInFlight(Balance(model, margin=opt.balance_margin)))
+    return ConstraintStage(
+        model, joint_limits=opt.joint_limits, contacts=contacts, extra=extra, on_infeasible="warn"
+    )
+
+
+def _settle(step: ControlStep, stage: ConstraintStage, group, tracks0, t0, q, n) -> np.ndarray:
+    """``n`` steps towards frame 0 held still (static targets), the constraints on."""
+    ok = np.all(np.isfinite(tracks0), axis=1)
+    group.p0[:] = np.where(ok[:, None], tracks0, 0.0)
+    group.sl[:] = 0.0
+    group.act[:] = ok
+    group.t0[:] = t0
+    group.invalidate()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", InfeasibleMovementWarning)
+        for _ in range(n):
+            q, _ = _safe_step(step, stage.joint_limits, q, t0)
+    stage.reset()
+    return q
+
+
+_REC_SHAPES = {
+    "t": 0,
+    "q": "nq",
+    "v": "nv",
+    "e": "M",
+    "W": "M",
+    "V": "M",
+    "r": "M",
+    "stored": "n",
+    "supplied_power": "n",
+    "port_power": "n",
+    "dissipation_Ba": 0,
+    "dissipation_Bc": "n",
+    "constraint_power": 0,
+    "constraint_power_phi": 0,
+    "kinetic": 0,
+    "potential": 0,
+    "E_supplied": "n",
+    "E_Ba": 0,
+    "E_Bc": "n",
+    "E_constraint": 0,
+    "min_distance": 0,
+    "complementarity": 0,
+    "constraint_time_s": 0,
+}
+
+
+class _Run:
+    """State and records of one tracking run (one row per recorded frame)."""
+
+    def __init__(self, step: ControlStep, ports, group, opt, h: float, N: int) -> None:
+        self.step, self.ports, self.group, self.h, self.N = step, ports, group, h, N
+        n = len(ports)
+        self.n = n
+        dims = {"nq": step.pm.nq, "nv": step.nv, "M": step.M, "n": n}
+        self.rec = {k: np.zeros((N,) if s == 0 else (N, dims[s])) for k, s in _REC_SHAPES.items()}
+        self.rec["qp_solved"] = np.zeros(N, dtype=bool)
+        self.rec["qp_iterations"] = np.zeros(N, dtype=int)
+        self.cstatus = [""] * N
+        self.lam_rows: list[np.ndarray] = []
+        self.lam_names: list[list[str]] = []
+        self.E_switch = np.zeros((N, n))
+        self.E_sw = np.zeros(n)
+        self.E_hold = np.zeros((N, n))
+        self.E_h = np.zeros(n)
+        self.energies = np.zeros(2 * n + 2)
+        self.infeasible_steps = np.zeros(N, dtype=int)
+        self.viol_lim = np.zeros(N)
+        dims_p = step.dims
+        self.starts = step.offsets[:-1]
+        self.Kr = np.repeat([p.k for p in ports], dims_p)
+        self.Br = np.repeat([p.b for p in ports], dims_p)
+        self.c_mid = 0.5 * h if opt.spring == "midpoint" else 0.0
+        self.mstarts = np.array([p._a for p in ports], dtype=np.int64)
+        self.data2 = step.pm.createData()
+        self.prev_active = np.zeros(group.gidx.size, dtype=bool)
+        nm, nv = group.gidx.size, step.nv
+        self.hold_steps_negative = 0  # steps whose sample-and-hold work created energy
+        self._H = np.zeros((len(group.joints), 4, 4))
+        self._buf = (np.zeros((nm, 3)), np.zeros((nm, 3, nv)), np.zeros((nm, 3)), np.zeros((nm, 3)))
+
+    def terms(self, v: np.ndarray) -> dict[str, Any]:
+        """Per-port quantities with the *physical* damper (W = Ke + B_c u at the step start)
+        and the force W_step the closed loop applied (module docstring of tracking)."""
+        st = self.step
+        V = st.J @ v
+        u = st.r - V
+        Ke = self.Kr * st.e
+        W = Ke + self.Br * u
+        red = np.add.reduceat(
+            np.stack([W * st.r, W * V, self.Br * u * u, 0.5 * st.e * Ke]), self.starts, axis=1
+        )
+        return {
+            "W": W,
+            "V": V,
+            "u": u,
+            "supplied": red[0],
+            "port_power": red[1],
+            "D_Bc": red[2],
+            "stored": red[3],
+            "D_Ba": float(v @ st.B_a @ v),
+        }
+
+    def constraint_power(self, v: np.ndarray, k: int | None) -> float:
+        sol = self.step.solution
+        if sol is None or not len(sol.lam):
+            return 0.0
+        lam = np.asarray(sol.lam, dtype=float)
+        if k is not None:
+            self.infeasible_steps[k] += sol.status == "infeasible"
+        return float(-lam @ (np.asarray(sol.J_c) @ v))
+
+    def switch_energy(self, k: int, pk: np.ndarray) -> None:
+        """S(old active set) − S(new active set) at (q_k, t_k), per port (module docstring)."""
+        X = self.group.X
+        new = self.group.act
+        if k > 0:
+            d2 = np.sum((pk - X) ** 2, axis=1)
+            d2 = np.where(np.isfinite(d2), d2, 0.0)
+            old = self.prev_active
+            rel = np.where(old & ~new, d2, 0.0) - np.where(new & ~old, d2, 0.0)
+            self.E_sw += 0.5 * np.add.reduceat(rel, self.mstarts) * self.Kr[self.starts]
+        self.prev_active = new.copy()
+        self.E_switch[k] = self.E_sw
+        self.E_hold[k] = self.E_h
+
+    def record(self, k: int, tk: float, q, v, terms, dc: float, lim) -> None:
+        st, rec, h = self.step, self.rec, self.h
+        sol = st.solution
+        rec["t"][k] = tk
+        rec["q"][k] = q
+        rec["v"][k] = v
+        rec["e"][k] = st.e
+        rec["W"][k] = terms["W"]
+        rec["V"][k] = terms["V"]
+        rec["r"][k] = st.r
+        rec["stored"][k] = terms["stored"]
+        rec["supplied_power"][k] = terms["supplied"]
+        rec["port_power"][k] = terms["port_power"]
+        rec["dissipation_Ba"][k] = terms["D_Ba"]
+        rec["dissipation_Bc"][k] = terms["D_Bc"]
+        rec["constraint_power"][k] = dc
+        n = self.n
+        en = self.energies
+        rec["E_supplied"][k] = en[:n]
+        rec["E_Ba"][k] = en[n]
+        rec["E_Bc"][k] = en[n + 1 : 2 * n + 1]
+        rec["E_constraint"][k] = en[2 * n + 1]
+        if lim is not None:
+            self.viol_lim[k] = lim.violation(q)
+        if sol is None:
+            self.lam_rows.append(np.zeros(0))
+            self.lam_names.append([])
+            rec["min_distance"][k] = np.nan
+            return
+        lam = np.asarray(sol.lam, dtype=float)
+        if len(lam):
+            rec["constraint_power_phi"][k] = float(lam @ np.asarray(sol.phi, dtype=float)) / h
+        self.lam_rows.append(lam.copy())
+        self.lam_names.append(list(sol.names))
+        rec["min_distance"][k] = float(sol.min_distance)
+        rec["complementarity"][k] = float(sol.complementarity)
+        rec["qp_solved"][k] = bool(sol.solved_qp)
+        rec["qp_iterations"][k] = int(sol.iterations)
+        rec["constraint_time_s"][k] = float(sol.solve_time_s)
+        self.cstatus[k] = str(sol.status)
+        self.infeasible_steps[k] += sol.status == "infeasible"
+
+    def _along(self, q: np.ndarray, v: np.ndarray, t: float, tau: float) -> tuple:
+        """(e, ẋ) (n·3,) of every marker at τ along the step: q(τ) = q ⊕ τv, the targets on
+        their straight lines at t + τ (inactive markers: zeros)."""
+        st, g, d = self.step, self.group, self.data2
+        qt = pin.integrate(st.pm, q, tau * v)
+        pin.computeJointJacobians(st.pm, d, qt)
+        oMi = d.oMi.tolist()
+        H = self._H
+        for i, j in enumerate(g.joints):
+            H[i] = oMi[j].np
+        E, JJ, RR, X = self._buf
+        dt = float(t) + tau - g.t0[0]
+        _cluster_kernel(H, g.gidx, g.off, g.p0, g.sl, g.act, dt, d.J, g.mask, E, JJ, RR, X)
+        return E.reshape(-1), (JJ @ v).reshape(-1)
+
+    def accumulate(self, terms, dc: float, q: np.ndarray, v: np.ndarray, t: float) -> None:
+        """Add one step's energies, integrated along the step by Simpson's rule.
+
+        Over a step the plant velocity v is held, the body moves on q(τ) = q ⊕ τv and the
+        targets on straight lines p(τ) (slope r).  For every marker, with the *physical* port
+        force W(τ) = K e(τ) + B_c (r − ẋ(τ)) (e = p − x, ẋ = J(q(τ)) v), the continuous
+        identity
+
+            Wᵀr = d(½K|e|²)/dτ + (r − ẋ)ᵀB_c(r − ẋ) + Wᵀẋ
+
+        holds exactly.  Its three right-hand terms (target work Wᵀr, damper uᵀB_c u with
+        u = r − ẋ, work to the body Wᵀẋ) are integrated over [0, h] by Simpson's rule, from
+        the kinematics at τ = 0, h/2 and h (error O(h⁵) per step); ΔS is exact (states).  The
+        plant books exactly h W_stepᵀJv = h(vᵀB_a v − λᵀJ_c v), with the force the loop
+        applied, W_step = W(0) + cKu(0) (c = ½h for the midpoint spring, 0 for the explicit
+        one).  ``E_hold`` is the difference, work to the body − booked: the work of the
+        sample-and-hold (the force is applied constant over the step while the spring along
+        the path varies).  E_hold > 0 is energy the discrete step dissipates numerically,
+        E_hold < 0 energy it creates (docs/mocap.md §5).
+        """
+        st, h, n, en = self.step, self.h, self.n, self.energies
+        V, W, u, r = terms["V"], terms["W"], terms["u"], st.r
+        Kr, Br = self.Kr, self.Br
+        c0, c1 = h / 6.0, 4.0 * h / 6.0
+        fs = c0 * (W * r)
+        fd = c0 * (Br * u * u)
+        fb = c0 * (W * V)
+        for c, tau in ((c1, 0.5 * h), (c0, h)):
+            e_t, xd = self._along(q, v, t, tau)
+            u_t = r - xd
+            W_t = Kr * e_t + Br * u_t
+            fs += c * (W_t * r)
+            fd += c * (Br * u_t * u_t)
+            fb += c * (W_t * xd)
+        booked = h * (W + self.c_mid * Kr * u) * V
+        red = np.add.reduceat(np.stack([fs, fd, fb - booked]), self.starts, axis=1)
+        en[:n] += red[0]
+        en[n] += h * terms["D_Ba"]
+        en[n + 1 : 2 * n + 1] += red[1]
+        en[2 * n + 1] += h * dc
+        self.E_h += red[2]
+        self.hold_steps_negative += int(np.sum(red[2]) < 0.0)
+
+
 def track(
     recording: Recording,
     calibration: Calibration,
@@ -386,220 +723,65 @@ def track(
     ``metadata["mocap"]`` (markers, segments, joints, calibration).
     """
     opt = options or TrackingOptions()
-    if recording.kind != "markers":
-        raise InvalidInputError(
-            f"{recording.source}: track() needs marker tracks (C3D); for BVH joint channels use "
-            "manikin.inputs.mocap.retarget."
-        )
-    if opt.substeps is None:
-        n_auto = int(np.ceil(1.0 / (recording.rate * opt.max_step_s) - 1e-9))
-        substeps = max(1, n_auto)
-    else:
-        substeps = int(opt.substeps)
-    if substeps < 1:
-        raise InvalidInputError(f"substeps must be ≥ 1, got {opt.substeps!r}.")
+    _check_options(recording, opt)
+    n_sub = _n_substeps(recording, opt)
     model = calibration.model
-    ms = calibration.markerset
-    ms.check(recording)
+    calibration.markerset.check(recording)
     rate = recording.rate
-    n_sub = substeps
     h = 1.0 / (rate * n_sub)
-    ports: list[MarkerCluster] = []
-    group = ClusterGroup(model)
-    for s in ms.segments:
-        mk = [m for m in s.markers if m in calibration.offsets]
-        if not mk:
-            continue
-        off = np.array([calibration.offsets[m][2] for m in mk])
-        jid = calibration.offsets[mk[0]][1]
-        ports.append(
-            MarkerCluster(
-                model,
-                s.body,
-                jid,
-                mk,
-                off,
-                K=opt.K,
-                B_c=opt.B_c,
-                name=f"seg:{s.name}",
-                group=group,
-            )
-        )
+    ports, group = _cluster_ports(calibration, opt, h)
     names_m = [m for p in ports for m in p.markers]
     allp = recording.marker_array(names_m)  # (N, n_markers, 3), the group's marker order
     active_rec = np.all(np.isfinite(allp), axis=2)
-    tracks = [recording.marker_array(p.markers) for p in ports]  # (N, n_i, 3) each
-    ivs = [_intervals(tr, rate) for tr in tracks]
-    sc = tracking_scene(scene, opt.floor)
-    contacts = None
-    if sc is not None:
-        contacts = Contacts.from_scene(
-            model,
-            sc,
-            self_collision=opt.self_collision,
-            activation_distance=opt.activation_distance,
-        )
-    stage = ConstraintStage(
-        model, joint_limits=opt.joint_limits, contacts=contacts, on_infeasible="warn"
-    )
+    slope_all, act_all = _intervals(allp, rate)
+    p0_all = np.where(active_rec[..., None], allp, 0.0)
+    stage = _stage(model, scene, opt, group)
     from manikin.control.plant import FirstOrderPlant
 
     step = ControlStep(model, ports, dt=h, constraints=stage, plant=FirstOrderPlant(opt.B_a))
     N = recording.n_frames
     t_rec = recording.times
     q = calibration.q_initial() if q0 is None else np.array(q0, dtype=float)
-    # -- settle on frame 0 (static targets) -------------------------------------------------------
-    first_ok = [np.all(np.isfinite(tr[0]), axis=1) for tr in tracks]
-    for p, tr, ok in zip(ports, tracks, first_ok, strict=True):
-        p.set_interval(tr[0], np.zeros_like(tr[0]), t_rec[0], ok)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", InfeasibleMovementWarning)
-        for _ in range(int(round(opt.settle_s / h))):
-            q, _ = _safe_step(step, stage.joint_limits, q, t_rec[0])
-    stage.reset()
-    # -- records ------------------------------------------------------------------------------
-    n = len(ports)
-    nq, nv, M = model.nq, model.nv, step.M
-    rec = {
-        k: np.zeros(s)
-        for k, s in {
-            "t": (N,),
-            "q": (N, nq),
-            "v": (N, nv),
-            "e": (N, M),
-            "W": (N, M),
-            "V": (N, M),
-            "r": (N, M),
-            "stored": (N, n),
-            "supplied_power": (N, n),
-            "port_power": (N, n),
-            "dissipation_Ba": (N,),
-            "dissipation_Bc": (N, n),
-            "constraint_power": (N,),
-            "constraint_power_phi": (N,),
-            "kinetic": (N,),
-            "potential": (N,),
-            "E_supplied": (N, n),
-            "E_Ba": (N,),
-            "E_Bc": (N, n),
-            "E_constraint": (N,),
-            "min_distance": (N,),
-            "complementarity": (N,),
-            "constraint_time_s": (N,),
-        }.items()
-    }
-    rec["qp_solved"] = np.zeros(N, dtype=bool)
-    rec["qp_iterations"] = np.zeros(N, dtype=int)
-    cstatus = [""] * N
-    lam_rows: list[np.ndarray] = []
-    lam_names: list[list[str]] = []
-    n_mk = len(names_m)
-    err = np.full((N, n_mk), np.nan)
-    E_switch = np.zeros((N, n))
-    E_sw = np.zeros(n)
-    E_hold = np.zeros((N, n))
-    E_h = np.zeros(n)
-    kvec = np.array([p.k for p in ports])
-    bvec = np.array([p.b for p in ports])
-    data2 = model.model.createData()
-    energies = np.zeros(2 * n + 2)
-    viol_lim = np.zeros(N)
+    q = _settle(step, stage, group, allp[0], float(t_rec[0]), q, int(round(opt.settle_s / h)))
+    run = _Run(step, ports, group, opt, h, N)
     lim = stage.joint_limits
-    infeasible_steps = np.zeros(N, dtype=int)
     pbar = None
     if opt.progress:
         from tqdm import tqdm
 
         pbar = tqdm(total=N, desc=f"mocap {model.name}", unit="frame")
+    err = np.full((N, len(names_m)), np.nan)
     t_start = _time.perf_counter()
     c_start = _time.process_time()
-    prev_active = [np.zeros(len(p.markers), dtype=bool) for p in ports]
     k_done = 0
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", InfeasibleMovementWarning)
         for k in range(N):
             tk = float(t_rec[k])
             kk = min(k, N - 2)
-            for i, p in enumerate(ports):
-                slope, act = ivs[i]
-                if k < N - 1:
-                    p.set_interval(tracks[i][k], slope[kk], tk, act[kk])
-                else:  # last row: hold the last interval's line (evaluated at its end)
-                    p.set_interval(tracks[i][kk], slope[kk], float(t_rec[kk]), act[kk])
+            # the interval's straight line; the last row holds the last interval's line
+            group.p0[:] = p0_all[kk]
+            group.sl[:] = slope_all[kk]
+            group.act[:] = act_all[kk]
+            group.t0[:] = float(t_rec[kk])
+            group.invalidate()
             # one control step at (t_k, q_k); its evaluation is row k
             q_next, va = _safe_step(step, lim, q, tk)
-            sol = step.solution
-            terms = step.port_terms(va)
-            # switching energy at t_k: S(old active set) − S(new active set), both at (q_k, t_k)
-            X = group.X  # marker points at (q_k, t_k), from the step's evaluation
-            if k > 0:
-                for i, p in enumerate(ports):
-                    pk = tracks[i][k]
-                    d2 = np.sum((pk - X[p._a : p._b]) ** 2, axis=1)
-                    d2 = np.where(np.isfinite(d2), d2, 0.0)
-                    old = prev_active[i]
-                    new = p.active
-                    E_sw[i] += 0.5 * p.k * float(np.sum(d2[old & ~new]) - np.sum(d2[new & ~old]))
-            prev_active = [p.active.copy() for p in ports]
-            E_switch[k] = E_sw
-            E_hold[k] = E_h
-            dc = dphi = 0.0
-            if sol is not None and len(sol.lam):
-                lam = np.asarray(sol.lam, dtype=float)
-                dc = float(-lam @ (np.asarray(sol.J_c) @ va))
-                dphi = float(lam @ np.asarray(sol.phi, dtype=float)) / h
-            rec["t"][k] = tk
-            rec["q"][k] = q
-            rec["v"][k] = va
-            rec["e"][k] = step.e
-            rec["W"][k] = terms["W"]
-            rec["V"][k] = terms["V"]
-            rec["r"][k] = step.r
-            rec["stored"][k] = terms["stored"]
-            rec["supplied_power"][k] = terms["supplied"]
-            rec["port_power"][k] = terms["port_power"]
-            rec["dissipation_Ba"][k] = terms["D_Ba"]
-            rec["dissipation_Bc"][k] = terms["D_Bc"]
-            rec["constraint_power"][k] = dc
-            rec["constraint_power_phi"][k] = dphi
-            rec["E_supplied"][k] = energies[:n]
-            rec["E_Ba"][k] = energies[n]
-            rec["E_Bc"][k] = energies[n + 1 : 2 * n + 1]
-            rec["E_constraint"][k] = energies[2 * n + 1]
-            err[k] = np.linalg.norm(allp[k] - X, axis=1)
-            if lim is not None:
-                viol_lim[k] = lim.violation(q)
-            if sol is not None:
-                lam_rows.append(np.asarray(sol.lam, dtype=float).copy())
-                lam_names.append(list(sol.names))
-                rec["min_distance"][k] = float(sol.min_distance)
-                rec["complementarity"][k] = float(sol.complementarity)
-                rec["qp_solved"][k] = bool(sol.solved_qp)
-                rec["qp_iterations"][k] = int(sol.iterations)
-                rec["constraint_time_s"][k] = float(sol.solve_time_s)
-                cstatus[k] = str(sol.status)
-                infeasible_steps[k] += sol.status == "infeasible"
-            else:
-                lam_rows.append(np.zeros(0))
-                lam_names.append([])
-                rec["min_distance"][k] = np.nan
+            terms = run.terms(va)
+            run.switch_energy(k, allp[k])
+            dc = run.constraint_power(va, None)
+            run.record(k, tk, q, va, terms, dc, lim)
+            err[k] = np.linalg.norm(allp[k] - group.X, axis=1)
             k_done = k + 1
             if k == N - 1:
                 break
             # advance: this step, then the remaining sub-steps of the interval
-            E_h += _accumulate(energies, terms, dc, step, kvec, bvec, h, group, q, va, data2)
+            run.accumulate(terms, dc, q, va, tk)
             q = q_next
             for s in range(1, n_sub):
-                ts = tk + s * h
-                q_next, va = _safe_step(step, lim, q, ts)
-                sol = step.solution
-                terms = step.port_terms(va)
-                dc = 0.0
-                if sol is not None and len(sol.lam):
-                    lam = np.asarray(sol.lam, dtype=float)
-                    dc = float(-lam @ (np.asarray(sol.J_c) @ va))
-                    infeasible_steps[k] += sol.status == "infeasible"
-                E_h += _accumulate(energies, terms, dc, step, kvec, bvec, h, group, q, va, data2)
+                q_next, va = _safe_step(step, lim, q, tk + s * h)
+                terms = run.terms(va)
+                run.accumulate(terms, run.constraint_power(va, k), q, va, tk + s * h)
                 q = q_next
             if not np.all(np.isfinite(q)):
                 raise InvalidInputError(
@@ -613,15 +795,39 @@ def track(
     if pbar is not None:
         pbar.close()
     n_warn = sum(1 for w in caught if issubclass(w.category, InfeasibleMovementWarning))
-    m_max = max((len(x) for x in lam_rows), default=0)
+    traj = _trajectory(run, recording, calibration, opt, stage, scene, k_done, n_sub)
+    traj.metadata["mocap"].update(
+        {
+            "markers": names_m,
+            "wall_time_s": wall,
+            "cpu_time_s": cpu,
+            "infeasible_warnings": n_warn,
+            "hold_steps_creating_energy": run.hold_steps_negative,
+        }
+    )
+    _add_channels(traj, run, err, active_rec)
+    return traj
+
+
+def _lam_arrays(run: _Run, k_done: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    m_max = max((len(x) for x in run.lam_rows), default=0)
     lam_arr = np.zeros((k_done, m_max))
     name_arr = np.full((k_done, m_max), "", dtype=object)
     counts = np.zeros(k_done, dtype=int)
-    for i, (lv, nm) in enumerate(zip(lam_rows, lam_names, strict=True)):
+    for i, (lv, nm) in enumerate(zip(run.lam_rows, run.lam_names, strict=True)):
         lam_arr[i, : len(lv)] = lv
         name_arr[i, : len(nm)] = nm
         counts[i] = len(lv)
     name_arr = name_arr.astype(str) if m_max else np.zeros((k_done, 0), dtype="<U1")
+    return lam_arr, name_arr, counts
+
+
+def _trajectory(run: _Run, recording, calibration, opt, stage, scene, k_done, n_sub) -> Trajectory:
+    step, ports, rec, h = run.step, run.ports, run.rec, run.h
+    model = calibration.model
+    t_rec = recording.times
+    N = recording.n_frames
+    lam_arr, name_arr, counts = _lam_arrays(run, k_done)
     pnames = [p.name for p in ports]
     per = {}
     for key in ("e", "W", "V", "r"):
@@ -633,6 +839,7 @@ def track(
     pm = model.model
     joint_names = [pm.names[j] for j in range(1, pm.njoints) if pm.joints[j].nq == 1]
     joint_iq = [pm.joints[j].idx_q for j in range(1, pm.njoints) if pm.joints[j].nq == 1]
+    sc = tracking_scene(scene, bool(opt.floor))
     meta = {
         "model": model.name,
         "scene": None if sc is None else sc.name,
@@ -644,11 +851,16 @@ def track(
             "steps": (N - 1) * n_sub,
             "substeps": n_sub,
             "integrator": "euler",
+            "spring": opt.spring,
             "plant": {"order": 1, "B_a": step.B_a.tolist()},
             "constraints": "ConstraintStage",
+            "floor": "plane" if opt.floor in (True, "plane") else opt.floor,
+            "balance": bool(opt.balance),
+            "balance_margin": opt.balance_margin,
             "record": "one row per recorded frame",
             "K": opt.K,
             "B_c": opt.B_c,
+            "B_c_step": ports[0].b_step if ports else opt.B_c,
             "settle_s": opt.settle_s,
             "B_a": opt.B_a,
         },
@@ -656,36 +868,36 @@ def track(
         "created_unix": _time.time(),
         "mocap": {
             "recording": recording.summary(),
-            "markers": names_m,
-            "segments": [p.name for p in ports],
+            "segments": pnames,
             "segment_markers": {p.name: p.markers for p in ports},
             "joint_names": joint_names,
             "joint_q_index": joint_iq,
             "calibration": calibration.summary(),
-            "wall_time_s": wall,
-            "cpu_time_s": cpu,
             "frames": N,
-            "infeasible_warnings": n_warn,
         },
     }
-    traj = Trajectory(
+    return Trajectory(
         port_names=pnames,
         port_dims=list(step.dims),
         lam=lam_arr,
         lam_names=name_arr,
         lam_count=counts,
-        constraint_status=np.array(cstatus[:k_done], dtype=str),
+        constraint_status=np.array(run.cstatus[:k_done], dtype=str),
         status="ok",
         message="",
         metadata=meta,
         **per,
         **rec,
     )
+
+
+def _add_channels(traj: Trajectory, run: _Run, err: np.ndarray, active_rec: np.ndarray) -> None:
+    N, n = run.N, run.n
     traj.add_channel("marker_error", err)
     traj.add_channel("marker_visible", active_rec)
     seg_err = np.zeros((N, n))
     col = 0
-    for i, p in enumerate(ports):
+    for i, p in enumerate(run.ports):
         nm = len(p.markers)
         blk = err[:, col : col + nm]
         with warnings.catch_warnings():  # all markers of a segment missing: NaN, on purpose
@@ -693,67 +905,12 @@ def track(
             seg_err[:, i] = np.sqrt(np.nanmean(blk**2, axis=1))
         col += nm
     traj.add_channel("segment_error", seg_err)
-    traj.add_channel("E_switch", E_switch)
-    traj.add_channel("E_hold", E_hold)
-    traj.add_channel("joint_limit_violation", viol_lim)
-    traj.add_channel("joint_angles", traj.q[:, joint_iq])
-    traj.add_channel("constraint_infeasible_steps", infeasible_steps)
-    return traj
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise a × b for (n, 3) arrays (np.cross costs ~0.3 ms per call here)."""
-    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
-    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=1)
-
-
-def _accumulate(energies, terms, dc, step, kvec, bvec, h, group, q, v, data2) -> np.ndarray:
-    """Add one step's energies with a second-order quadrature along the step; returns the
-    per-port hold term of this step.
-
-    Over a step the plant velocity v is held, the body moves on q(τ) = q ⊕ τv and the targets
-    on straight lines.  For every marker, with u = r − Jv, ẋ(τ) = Jv + τa (a = J̇v, the drift
-    acceleration of the marker point at constant v), e(τ) = e + τu − ½τ²a and
-    W(τ) = W + τ(Ku − B_c a) + O(τ²), the continuous identity Wᵀr = dS/dτ + uᵀB_c u + Wᵀẋ
-    integrates to (O(h³) per step)
-
-        target work  h Wᵀr + ½h² (Ku − B_c a)ᵀr
-        damper       h uᵀB_c u − h² uᵀB_c a
-        to the body  h WᵀJv + ½h² [(Ku − B_c a)ᵀJv + Wᵀa]
-
-    The plant books h WᵀJv (= h(vᵀB_a v − λᵀJ_c v), exact at the step's start); the rest of
-    the work delivered to the body is the sample-and-hold term ``E_hold``.  With the rectangle
-    rule alone (``h Wᵀr``, what :func:`manikin.simulate` records) the balance misses
-    ½h²K|u|² − ½h²K eᵀa per step (relative size ≈ ½ hK/B_c of the damper's dissipation).
-    """
-    n = len(kvec)
-    V = terms["V"]
-    r = step.r
-    u = r - V
-    W = terms["W"]
-    pm = step.pm
-    pin.computeJointJacobiansTimeVariation(pm, data2, q, v)
-    dJ = data2.dJ
-    Jw = step.data.J
-    mv = group.mask * v  # (G, nv)
-    dJv = mv @ dJ.T  # (G, 6): (a_O, α) per body
-    om = mv @ Jw[3:].T  # (G, 3): ω per body
-    X = group.X
-    g = group.gidx
-    xd = V.reshape(-1, 3)
-    acc = dJv[g, :3] + _cross(dJv[g, 3:], X) + _cross(om[g], xd)
-    a = acc.reshape(-1)
-    starts = step.offsets[:-1]
-    Kr = np.repeat(kvec, step.dims)
-    Br = np.repeat(bvec, step.dims)
-    Ku_Ba = Kr * u - Br * a
-    red = np.add.reduceat(np.stack([Ku_Ba * r, Br * u * a, Ku_Ba * V + W * a]), starts, axis=1)
-    energies[:n] += h * terms["supplied"] + 0.5 * h * h * red[0]
-    energies[n] += h * terms["D_Ba"]
-    energies[n + 1 : 2 * n + 1] += h * terms["D_Bc"] - h * h * red[1]
-    energies[2 * n + 1] += h * dc
-    return 0.5 * h * h * red[2]
+    traj.add_channel("E_switch", run.E_switch)
+    traj.add_channel("E_hold", run.E_hold)
+    traj.add_channel("joint_limit_violation", run.viol_lim)
+    iq = traj.metadata["mocap"]["joint_q_index"]
+    traj.add_channel("joint_angles", traj.q[:, iq])
+    traj.add_channel("constraint_infeasible_steps", run.infeasible_steps)
 
 
 @dataclass(frozen=True)
@@ -769,6 +926,7 @@ class MocapEnergyBalance:
     held: float
     residual: float
     relative_residual: float
+    relative_held: float  # E_hold / the same scale: the sample-and-hold work (docs/mocap.md §5)
 
     def as_dict(self) -> dict[str, float]:
         return dict(self.__dict__)
@@ -802,4 +960,5 @@ def mocap_energy_balance(traj: Trajectory) -> MocapEnergyBalance:
         held=E_hd,
         residual=res,
         relative_residual=abs(res) / scale if scale > 0 else 0.0,
+        relative_held=E_hd / scale if scale > 0 else 0.0,
     )
