@@ -297,3 +297,100 @@ def test_static_trial_and_fixed_model_options(truth, ms):
     assert fixed.stature_m == 1.75
     assert fixed.lengths_final == fixed.lengths_generated
     assert fixed.lengths_final["left_thigh"] < cal.lengths_final["left_thigh"]
+
+
+def test_balance_stops_a_recording_that_leans_out_of_the_feet_and_reports_it(truth, ms):
+    """Issue 17 with motion capture: the markers above the shanks are pushed 0.35 m forward
+    over 1 s while the feet and shanks stay.  Without Balance the tracked CoM projection leaves
+    the support polygon (the two soles) by more than 5 cm; with Balance it stays inside to
+    −1 mm, the balance rows push, and the summary reports when, which rows and the shortfall."""
+    from manikin.constraints.balance import Balance
+    from manikin.inputs.mocap.tracking import _com_margin
+
+    rec, _ = synthetic(truth, motion={}, yaw=0.0, base_xy=(0.0, 0.0), duration=1.5)
+    cal = calibrate(rec, ms)
+    stay = {m for s in ms.segments if "foot" in s.name or "shank" in s.name for m in s.markers}
+    t = np.arange(rec.n_frames) / RATE
+    d = 0.35 * np.clip((t - 0.2) / 1.0, 0.0, 1.0)
+    push = np.c_[d, np.zeros_like(d), np.zeros_like(d)]
+    lean = Recording(
+        **{
+            **rec.__dict__,
+            "markers": {k: v if k in stay else v + push for k, v in rec.markers.items()},
+        }
+    )
+    free = track(lean, cal)
+    held = track(lean, cal, options=TrackingOptions(balance=True))
+    judge = Balance(cal.model, support="feet", margin=0.0)  # an independent evaluation
+    m_free = np.array([_com_margin(judge, q) for q in free.q])
+    m_held = np.array([_com_margin(judge, q) for q in held.q])
+    assert m_free.min() < -0.05, m_free.min()
+    assert m_held.min() >= -1e-3, m_held.min()
+    np.testing.assert_allclose(held.channels["com_margin"], m_held, atol=1e-9)
+    s = summarize(held, threshold=0.02)
+    b = s["balance"]
+    assert b["frames_outside_by_1mm"] == 0 and not b["feasible"]
+    assert b["rows"] and all(r.startswith("balance:edge") for r in b["rows"])
+    # balance holds back only after the free run's CoM has reached the polygon's edge
+    t_out = free.t[np.argmax(m_free < 0.0)]
+    assert t_out - 0.1 <= b["held_t_first_s"] <= t_out + 0.1, (b["held_t_first_s"], t_out)
+    # the shortfall: the pelvis (and thorax) fall behind their recorded markers
+    assert b["shortfall_m"]["seg:pelvis"] > 0.02
+    e_free = np.nanmax(free.channels["segment_error"][:, free.port_names.index("seg:pelvis")])
+    assert b["shortfall_m"]["seg:pelvis"] > e_free
+    rows = {r for x in s["infeasible_stretches"] for r in x["constraints_active"]}
+    assert any(r.startswith("balance:") for r in rows), rows
+    assert mocap_energy_balance(held).relative_residual <= 1e-3
+
+
+def test_floor_plane_rows_are_the_derivative_of_the_gaps_and_keep_a_rocking_foot_out(truth):
+    """FloorPlane: J v equals the finite-difference rate of the end-sphere gaps; and a foot
+    capsule lying on the floor and rocking heel–toe stays above it (to 0.1 mm), where the rows
+    of the capsule–box distance let the other end sink."""
+    from manikin.constraints.stage import ConstraintStage
+    from manikin.control.plant import FirstOrderPlant
+    from manikin.control.step import ControlStep
+    from manikin.inputs.mocap.floor import FloorPlane
+    from manikin.ports.frame_ports import Posture
+
+    fp = FloorPlane(truth, activation_distance=10.0)
+    rng = np.random.default_rng(7)
+    q = pin.randomConfiguration(truth.model, -np.ones(truth.nq), np.ones(truth.nq))
+    q[:7] = pin.SE3ToXYZQUAT(pin.SE3(pin.rpy.rpyToMatrix(0.1, 0.2, 0.3), np.array([0, 0, 1.0])))
+    v = rng.standard_normal(truth.nv)
+    rows = fp.rows(q, v, 0.0)
+    assert rows.m == len(fp.names)
+    eps = 1e-7
+    fd = (fp.gaps(pin.integrate(truth.model, q, eps * v)) - fp.gaps(q)) / eps
+    np.testing.assert_allclose(rows.J @ v, fd, atol=1e-5)
+    np.testing.assert_allclose(rows.phi, fp.gaps(q), atol=1e-12)
+    # rocking: the ankle driven ±0.3 rad around the pose where the left foot lies on the floor
+    q0 = truth.neutral()
+    q0[2] -= float(fp.gaps(q0)[fp.names.index("floor:left_foot_segment_capsule_9:a")])
+    iq = truth.model.joints[truth.joint_id("left_ankle_flexion")].idx_q
+    pen = {}
+    for kind in ("plane", "box"):
+        if kind == "plane":
+            stage = ConstraintStage(truth, joint_limits=False, extra=[FloorPlane(truth)])
+        else:
+            from manikin.constraints.stage import Contacts
+            from manikin.inputs.mocap.tracking import tracking_scene
+
+            contacts = Contacts.from_scene(truth, tracking_scene(None), activation_distance=0.03)
+            stage = ConstraintStage(truth, joint_limits=False, contacts=contacts)
+
+        def qd(t, q0=q0, iq=iq):
+            x = q0.copy()
+            x[iq] = 0.3 * np.sin(2 * np.pi * 1.5 * t)
+            return x
+
+        port = Posture(truth, qd, K=50.0, B_c=2.0, name="posture")
+        step = ControlStep(truth, [port], dt=0.01, constraints=stage, plant=FirstOrderPlant(0.01))
+        q = q0.copy()
+        worst = 0.0
+        for k in range(200):
+            q, _ = step.step(q, k * 0.01)
+            worst = max(worst, -float(FloorPlane(truth).gaps(q).min()))
+        pen[kind] = worst
+    assert pen["plane"] <= 1e-4, pen
+    assert pen["box"] > pen["plane"], pen

@@ -74,6 +74,41 @@ def infeasible_stretches(
     return out
 
 
+def balance_report(traj: Trajectory) -> dict[str, Any]:
+    """With Balance on: the CoM projection against the support polygon (``com_margin``, m,
+    > 0 inside), and where the balance rows held the motion back — the frames with a
+    ``balance:*`` row pushing (λ > 0), their first and last times, the rows, and the
+    shortfall: the largest segment tracking error over those frames [m] per segment."""
+    cm = traj.channels["com_margin"]
+    fin = cm[np.isfinite(cm)]
+    held = np.zeros(len(traj), dtype=bool)
+    rows: dict[str, int] = {}
+    for k in range(len(traj)):
+        for nm, lam in zip(traj.lam_names[k], traj.lam[k], strict=True):
+            if str(nm).startswith("balance:") and lam > 1e-9:
+                held[k] = True
+                rows[str(nm)] = rows.get(str(nm), 0) + 1
+    seg = traj.channels.get("segment_error")
+    short: dict[str, float] = {}
+    if seg is not None and held.any():
+        with np.errstate(invalid="ignore"):
+            worst = np.nanmax(np.where(held[:, None], seg, np.nan), axis=0)
+        short = {n: float(w) for n, w in zip(traj.port_names, worst, strict=True)}
+    t = traj.t
+    return {
+        "margin_m": traj.metadata.get("parameters", {}).get("balance_margin"),
+        "min_com_margin_m": float(fin.min()) if fin.size else None,
+        "frames_outside_by_1mm": int(np.sum(fin < -1e-3)),
+        "frames_without_support": int(np.sum(~np.isfinite(cm))),
+        "frames_held_by_balance": int(held.sum()),
+        "held_t_first_s": float(t[held][0]) if held.any() else None,
+        "held_t_last_s": float(t[held][-1]) if held.any() else None,
+        "rows": rows,
+        "shortfall_m": short,
+        "feasible": not held.any(),
+    }
+
+
 def _stats(x: np.ndarray) -> dict[str, float | None]:
     x = x[np.isfinite(x)]
     if x.size == 0:
@@ -145,6 +180,8 @@ def summarize(traj: Trajectory, threshold: float = 0.03) -> dict[str, Any]:
         "max_penetration_m": float(max(0.0, -fin.min())) if fin.size else 0.0,
         "frames_penetrating_1mm": int(np.sum(fin < -PENETRATION_TOL_M)),
     }
+    if "com_margin" in ch:
+        out["balance"] = balance_report(traj)
     eb = mocap_energy_balance(traj)
     out["energy_balance"] = eb.as_dict()
     out["energy_balance"]["hold_steps_creating_energy"] = meta.get("hold_steps_creating_energy")

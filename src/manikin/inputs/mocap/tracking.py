@@ -329,6 +329,8 @@ class TrackingOptions:
     activation_distance: float = 0.03
     balance: bool = False
     balance_margin: float = 0.0
+    balance_support: str = "feet"  # Balance's support: "feet" (both soles) or "floor" (touching)
+    balance_contact_tolerance: float = 0.015  # "floor": sole corners this close support [m]
     settle_s: float = 1.0
     infeasible_error_m: float = 0.03
     progress: bool = False
@@ -336,19 +338,20 @@ class TrackingOptions:
 
 
 class _BalanceInFlight:
-    """:class:`~manikin.constraints.balance.Balance` that gives no rows while no foot touches
-    the floor (a jump: there is no support polygon to stay over)."""
+    """:class:`~manikin.constraints.balance.Balance` that gives no rows while fewer than three
+    sole corners touch the floor (a jump, or a foot on its edge: there is no support polygon to
+    stay over)."""
 
     def __init__(self, balance: Any) -> None:
         self.balance = balance
 
     def rows(self, q: np.ndarray, v_free: np.ndarray, h: float) -> Any:
-        from manikin.constraints.balance import FeetNotOnFloorError
+        from manikin.constraints.balance import FeetNotOnFloorError, SupportPolygonError
         from manikin.constraints.stage import ConstraintRows
 
         try:
             return self.balance.rows(q, v_free, h)
-        except FeetNotOnFloorError:
+        except (FeetNotOnFloorError, SupportPolygonError):
             return ConstraintRows.empty(self.balance.nv)
 
 
@@ -475,7 +478,13 @@ def _stage(
     if opt.balance:
         from manikin.constraints.balance import Balance
 
-        extra.append(_BalanceInFlight(Balance(model, margin=opt.balance_margin)))
+        b = Balance(
+            model,
+            support=opt.balance_support,
+            margin=opt.balance_margin,
+            contact_tolerance=opt.balance_contact_tolerance,
+        )
+        extra.append(_BalanceInFlight(b))
     return ConstraintStage(
         model, joint_limits=opt.joint_limits, contacts=contacts, extra=extra, on_infeasible="warn"
     )
@@ -751,6 +760,8 @@ def track(
 
         pbar = tqdm(total=N, desc=f"mocap {model.name}", unit="frame")
     err = np.full((N, len(names_m)), np.nan)
+    balance = next((p.balance for p in stage.extra if isinstance(p, _BalanceInFlight)), None)
+    com_margin = np.full(N, np.nan)
     t_start = _time.perf_counter()
     c_start = _time.process_time()
     k_done = 0
@@ -772,6 +783,8 @@ def track(
             dc = run.constraint_power(va, None)
             run.record(k, tk, q, va, terms, dc, lim)
             err[k] = np.linalg.norm(allp[k] - group.X, axis=1)
+            if balance is not None:
+                com_margin[k] = _com_margin(balance, q)
             k_done = k + 1
             if k == N - 1:
                 break
@@ -806,7 +819,19 @@ def track(
         }
     )
     _add_channels(traj, run, err, active_rec)
+    if balance is not None:  # CoM projection's distance inside the support polygon [m]
+        traj.add_channel("com_margin", com_margin)
     return traj
+
+
+def _com_margin(balance: Any, q: np.ndarray) -> float:
+    """min over the polygon edges of the CoM projection's distance inside [m] (NaN in flight)."""
+    from manikin.constraints.balance import FeetNotOnFloorError, SupportPolygonError
+
+    try:
+        return balance.com_margin(q)
+    except (FeetNotOnFloorError, SupportPolygonError):
+        return float("nan")
 
 
 def _lam_arrays(run: _Run, k_done: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
