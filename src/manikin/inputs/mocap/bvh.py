@@ -41,105 +41,138 @@ CHANNELS = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zr
 _CANON = {c.lower(): c for c in CHANNELS}
 
 
-def _parse_hierarchy(tokens: list[str], where: str) -> Skeleton:
-    names: list[str] = []
-    parents: list[int] = []
-    offsets: list[np.ndarray] = []
-    channels: list[list[str]] = []
-    end_sites: list[np.ndarray | None] = []
-    stack: list[int] = []  # joint indices (−2 for an End Site block)
-    i, n = 0, len(tokens)
-    pending: int | None = None
+class _Hierarchy:
+    """The HIERARCHY section's parser: one method per keyword, the joint stack as state
+    (−2 on the stack marks an End Site block)."""
 
-    def num(k: int) -> float:
+    def __init__(self, tokens: list[str], where: str) -> None:
+        self.tokens, self.where, self.n = tokens, where, len(tokens)
+        self.names: list[str] = []
+        self.parents: list[int] = []
+        self.offsets: list[np.ndarray] = []
+        self.channels: list[list[str]] = []
+        self.end_sites: list[np.ndarray | None] = []
+        self.stack: list[int] = []
+        self.pending: int | None = None
+        self.done = False
+
+    def num(self, k: int) -> float:
         try:
-            return float(tokens[k])
+            return float(self.tokens[k])
         except (IndexError, ValueError):
+            got = self.tokens[k] if k < self.n else "end of file"
             raise MocapFileError(
-                f"{where}: expected a number after OFFSET, got "
-                f"{tokens[k] if k < n else 'end of file'!r}; the hierarchy is malformed."
+                f"{self.where}: expected a number after OFFSET, got {got!r}; the hierarchy is "
+                "malformed."
             ) from None
 
-    while i < n:
-        tok = tokens[i]
-        if tok in ("ROOT", "JOINT"):
-            if i + 1 >= n:
-                raise MocapFileError(f"{where}: {tok} without a name; the hierarchy is malformed.")
-            names.append(tokens[i + 1])
-            parents.append(stack[-1] if stack else -1)
-            if tok == "ROOT" and stack:
-                raise MocapFileError(f"{where}: a second ROOT inside a joint block.")
-            offsets.append(np.zeros(3))
-            channels.append([])
-            end_sites.append(None)
-            pending = len(names) - 1
-            i += 2
-        elif tok == "End":
-            if i + 1 >= n or tokens[i + 1] != "Site" or not stack:
-                raise MocapFileError(f"{where}: malformed 'End Site' block.")
-            pending = -2
-            i += 2
-        elif tok == "{":
-            if pending is None:
-                raise MocapFileError(f"{where}: '{{' without a joint; the hierarchy is malformed.")
-            stack.append(pending)
-            pending = None
-            i += 1
-        elif tok == "}":
-            if not stack:
-                raise MocapFileError(f"{where}: unbalanced '}}' in the hierarchy.")
-            stack.pop()
-            i += 1
-            if not stack:
-                break
-        elif tok == "OFFSET":
-            off = np.array([num(i + 1), num(i + 2), num(i + 3)])
-            if not stack:
-                raise MocapFileError(f"{where}: OFFSET outside a joint block.")
-            if stack[-1] == -2:
-                end_sites[stack[-2]] = off
-            else:
-                offsets[stack[-1]] = off
-            i += 4
-        elif tok == "CHANNELS":
-            if not stack or stack[-1] == -2:
-                raise MocapFileError(f"{where}: CHANNELS outside a joint block.")
-            j = stack[-1]
-            try:
-                m = int(tokens[i + 1])
-            except (IndexError, ValueError):
-                raise BvhChannelError(
-                    f"{where}: joint {names[j]!r}: CHANNELS needs a count, got "
-                    f"{tokens[i + 1] if i + 1 < n else 'end of file'!r}."
-                ) from None
-            got = tokens[i + 2 : i + 2 + m]
-            bad = [c for c in got if c.lower() not in _CANON]
-            if len(got) != m or bad or not 0 <= m <= 6:
-                raise BvhChannelError(
-                    f"{where}: joint {names[j]!r} declares {m} channels {got}; "
-                    f"{'unknown channel(s) ' + str(bad) if bad else 'wrong count'}. A BVH "
-                    f"channel is one of {list(CHANNELS)}; fix the file's CHANNELS line."
-                )
-            canon = [_CANON[c.lower()] for c in got]
-            if len(set(canon)) != len(canon):
-                raise BvhChannelError(
-                    f"{where}: joint {names[j]!r} repeats a channel in {got}; each channel may "
-                    "appear once per joint."
-                )
-            channels[j] = canon
-            i += 2 + m
+    def joint(self, i: int) -> int:
+        tok, where = self.tokens[i], self.where
+        if i + 1 >= self.n:
+            raise MocapFileError(f"{where}: {tok} without a name; the hierarchy is malformed.")
+        self.names.append(self.tokens[i + 1])
+        self.parents.append(self.stack[-1] if self.stack else -1)
+        if tok == "ROOT" and self.stack:
+            raise MocapFileError(f"{where}: a second ROOT inside a joint block.")
+        self.offsets.append(np.zeros(3))
+        self.channels.append([])
+        self.end_sites.append(None)
+        self.pending = len(self.names) - 1
+        return i + 2
+
+    def end_site(self, i: int) -> int:
+        if i + 1 >= self.n or self.tokens[i + 1] != "Site" or not self.stack:
+            raise MocapFileError(f"{self.where}: malformed 'End Site' block.")
+        self.pending = -2
+        return i + 2
+
+    def open_block(self, i: int) -> int:
+        if self.pending is None:
+            raise MocapFileError(f"{self.where}: '{{' without a joint; the hierarchy is malformed.")
+        self.stack.append(self.pending)
+        self.pending = None
+        return i + 1
+
+    def close_block(self, i: int) -> int:
+        if not self.stack:
+            raise MocapFileError(f"{self.where}: unbalanced '}}' in the hierarchy.")
+        self.stack.pop()
+        self.done = not self.stack
+        return i + 1
+
+    def offset(self, i: int) -> int:
+        off = np.array([self.num(i + 1), self.num(i + 2), self.num(i + 3)])
+        st = self.stack
+        if not st:
+            raise MocapFileError(f"{self.where}: OFFSET outside a joint block.")
+        if st[-1] == -2:
+            self.end_sites[st[-2]] = off
         else:
-            raise MocapFileError(
-                f"{where}: unexpected token {tok!r} in the hierarchy; expected ROOT, JOINT, "
-                "End Site, OFFSET, CHANNELS or braces."
+            self.offsets[st[-1]] = off
+        return i + 4
+
+    def channel_list(self, i: int) -> int:
+        where, tokens, n = self.where, self.tokens, self.n
+        if not self.stack or self.stack[-1] == -2:
+            raise MocapFileError(f"{where}: CHANNELS outside a joint block.")
+        j = self.stack[-1]
+        name = self.names[j]
+        try:
+            m = int(tokens[i + 1])
+        except (IndexError, ValueError):
+            raise BvhChannelError(
+                f"{where}: joint {name!r}: CHANNELS needs a count, got "
+                f"{tokens[i + 1] if i + 1 < n else 'end of file'!r}."
+            ) from None
+        got = tokens[i + 2 : i + 2 + m]
+        bad = [c for c in got if c.lower() not in _CANON]
+        if len(got) != m or bad or not 0 <= m <= 6:
+            raise BvhChannelError(
+                f"{where}: joint {name!r} declares {m} channels {got}; "
+                f"{'unknown channel(s) ' + str(bad) if bad else 'wrong count'}. A BVH "
+                f"channel is one of {list(CHANNELS)}; fix the file's CHANNELS line."
             )
-    if stack or not names:
-        raise MocapFileError(f"{where}: the hierarchy is incomplete (unbalanced braces).")
-    idx, k = [], 0
-    for ch in channels:
-        idx.append(np.arange(k, k + len(ch)))
-        k += len(ch)
-    return Skeleton(names, parents, np.array(offsets), channels, idx, end_sites)
+        canon = [_CANON[c.lower()] for c in got]
+        if len(set(canon)) != len(canon):
+            raise BvhChannelError(
+                f"{where}: joint {name!r} repeats a channel in {got}; each channel may "
+                "appear once per joint."
+            )
+        self.channels[j] = canon
+        return i + 2 + m
+
+    def parse(self) -> Skeleton:
+        handlers = {
+            "ROOT": self.joint,
+            "JOINT": self.joint,
+            "End": self.end_site,
+            "{": self.open_block,
+            "}": self.close_block,
+            "OFFSET": self.offset,
+            "CHANNELS": self.channel_list,
+        }
+        i = 0
+        while i < self.n and not self.done:
+            fn = handlers.get(self.tokens[i])
+            if fn is None:
+                raise MocapFileError(
+                    f"{self.where}: unexpected token {self.tokens[i]!r} in the hierarchy; "
+                    "expected ROOT, JOINT, End Site, OFFSET, CHANNELS or braces."
+                )
+            i = fn(i)
+        if self.stack or not self.names:
+            raise MocapFileError(f"{self.where}: the hierarchy is incomplete (unbalanced braces).")
+        idx, k = [], 0
+        for ch in self.channels:
+            idx.append(np.arange(k, k + len(ch)))
+            k += len(ch)
+        return Skeleton(
+            self.names, self.parents, np.array(self.offsets), self.channels, idx, self.end_sites
+        )
+
+
+def _parse_hierarchy(tokens: list[str], where: str) -> Skeleton:
+    return _Hierarchy(tokens, where).parse()
 
 
 def read_bvh(path: str | os.PathLike, *, unit_scale: float | None = None) -> Recording:

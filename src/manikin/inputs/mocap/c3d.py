@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -61,18 +62,11 @@ def _header_frames(head: bytes) -> int | None:
     return int(last) - int(first) + 1
 
 
-def read_c3d(path: str | os.PathLike, *, up: str = "z", strip_prefix: bool = True) -> Recording:
-    """Read the marker tracks of a C3D file (see the module docstring).
-
-    Returns a ``Recording`` with ``kind="markers"``, ``rate = POINT:RATE`` [Hz] and
-    ``first_time = first_frame / rate`` with ezc3d's 0-based first frame index, so the first
-    sample of a file starting at its frame 1 is at t = 0.
-    """
-    p = Path(path)
+def _check_header(p: Path) -> bytes:
+    """The first 512 bytes of a file that exists, is a C3D (magic byte) and is not truncated
+    below a header and a parameter block."""
     if not p.is_file():
         raise MocapFileError(f"C3D file {str(p)!r} does not exist; check the path.")
-    if up not in ("z", "y"):
-        raise MocapFileError(f"{str(p)!r}: up must be 'z' or 'y', got {up!r}.")
     size = p.stat().st_size
     with open(p, "rb") as fh:
         head = fh.read(512)
@@ -86,6 +80,39 @@ def read_c3d(path: str | os.PathLike, *, up: str = "z", strip_prefix: bool = Tru
             f"C3D file {str(p)!r} is truncated ({size} bytes; a C3D file has at least a header "
             "and a parameter block); export it again from the capture software."
         )
+    return head
+
+
+def _labels(params: Any, n_pts: int) -> list[str]:
+    """POINT:LABELS, then LABELS2 … LABELS9 (files with > 255 points), padded to n_pts."""
+    labels: list[str] = []
+    for key in ["LABELS"] + [f"LABELS{i}" for i in range(2, 10)]:
+        labels += [str(x).strip() for x in (_param(params, "POINT", key, []) or [])]
+    if len(labels) < n_pts:
+        labels += [f"point{i + 1}" for i in range(len(labels), n_pts)]
+    return labels[:n_pts]
+
+
+def _strip_subject(labels: list[str]) -> tuple[str, list[str]]:
+    """(subject, names): a prefix ``Subject:`` shared by every label is removed."""
+    if labels and all(":" in s for s in labels):
+        prefixes = {s.split(":", 1)[0] for s in labels}
+        if len(prefixes) == 1:
+            return prefixes.pop(), [s.split(":", 1)[1] for s in labels]
+    return "", labels
+
+
+def read_c3d(path: str | os.PathLike, *, up: str = "z", strip_prefix: bool = True) -> Recording:
+    """Read the marker tracks of a C3D file (see the module docstring).
+
+    Returns a ``Recording`` with ``kind="markers"``, ``rate = POINT:RATE`` [Hz] and
+    ``first_time = first_frame / rate`` with ezc3d's 0-based first frame index, so the first
+    sample of a file starting at its frame 1 is at t = 0.
+    """
+    p = Path(path)
+    if up not in ("z", "y"):
+        raise MocapFileError(f"{str(p)!r}: up must be 'z' or 'y', got {up!r}.")
+    head = _check_header(p)
     import ezc3d
 
     try:
@@ -105,12 +132,7 @@ def read_c3d(path: str | os.PathLike, *, up: str = "z", strip_prefix: bool = Tru
             f"C3D file {str(p)!r} is truncated: its header announces {expected} frames, the "
             f"data section holds {n_frames}; export it again from the capture software."
         )
-    labels: list[str] = []
-    for key in ["LABELS"] + [f"LABELS{i}" for i in range(2, 10)]:
-        labels += [str(x).strip() for x in (_param(params, "POINT", key, []) or [])]
-    if len(labels) < n_pts:
-        labels += [f"point{i + 1}" for i in range(len(labels), n_pts)]
-    labels = labels[:n_pts]
+    labels = _labels(params, n_pts)
     rate = float(np.atleast_1d(_param(params, "POINT", "RATE", [header["frame_rate"]]))[0])
     if not (np.isfinite(rate) and rate > 0):
         raise MocapFileError(f"C3D file {str(p)!r} has POINT:RATE = {rate}; it must be > 0 Hz.")
@@ -130,13 +152,7 @@ def read_c3d(path: str | os.PathLike, *, up: str = "z", strip_prefix: bool = Tru
     xyz[~np.all(np.isfinite(xyz), axis=2)] = np.nan
     if up == "y":
         xyz = np.stack([xyz[..., 0], -xyz[..., 2], xyz[..., 1]], axis=-1)
-    subject = ""
-    names = labels
-    if strip_prefix and labels and all(":" in s for s in labels):
-        prefixes = {s.split(":", 1)[0] for s in labels}
-        if len(prefixes) == 1:
-            subject = prefixes.pop()
-            names = [s.split(":", 1)[1] for s in labels]
+    subject, names = _strip_subject(labels) if strip_prefix else ("", labels)
     markers: dict[str, np.ndarray] = {}
     for i, nm in enumerate(names):
         key, k = nm, 2

@@ -263,8 +263,7 @@ def harrington2007(
     return mid_a + x * xa + y * ys + z * zr
 
 
-def load_markerset(name_or_path: str | os.PathLike) -> MarkerSet:
-    """A bundled marker set by name (``"plug_in_gait"``) or a TOML file by path."""
+def _resolve(name_or_path: str | os.PathLike) -> Path:
     p = Path(name_or_path)
     if not p.suffix and not p.exists():
         p = data_dir() / f"{name_or_path}.toml"
@@ -275,6 +274,99 @@ def load_markerset(name_or_path: str | os.PathLike) -> MarkerSet:
             )
     if not p.is_file():
         raise MarkerSetError(f"marker-set file {str(p)!r} does not exist.")
+    return p
+
+
+def _point(pt: dict, w: str) -> str:
+    """Check one [[point]] (a derived point) in place; returns its name."""
+    if not isinstance(pt.get("name"), str):
+        raise MarkerSetError(f"{w}: needs a name.")
+    if pt.get("method") not in _METHODS:
+        raise MarkerSetError(
+            f"{w} ({pt.get('name')}): method {pt.get('method')!r} is not one of {_METHODS}."
+        )
+    m = pt["method"]
+    need = {
+        "mean": ("of",),
+        "offset": ("marker", "direction"),
+        "harrington2007": ("asis", "psis", "side"),
+    }[m]
+    lack = [k for k in need if k not in pt]
+    if m == "offset" and "distance" not in pt and not ("distance_ratio" in pt and "ratio_of" in pt):
+        lack.append("distance (or distance_ratio and ratio_of)")
+    if lack:
+        raise MarkerSetError(f"{w} ({pt['name']}): method {m!r} needs {lack}.")
+    if m == "offset":
+        dr = pt["direction"]
+        if not (isinstance(dr, list) and len(dr) == 2):
+            raise MarkerSetError(f"{w}: direction must be [from, to].")
+        pt["direction"] = [_names(dr[0], w), _names(dr[1], w)]
+    if m == "harrington2007" and pt["side"] not in ("left", "right"):
+        raise MarkerSetError(f"{w}: side must be 'left' or 'right'.")
+    return pt["name"]
+
+
+def _segment(s: dict, w: str) -> Segment:
+    try:
+        a1, f1, t1 = s["primary"]
+        a2, f2, t2 = s["secondary"]
+        seg = Segment(
+            name=str(s["name"]),
+            body=str(s["body"]),
+            origin=_names(s["origin"], w),
+            primary=(a1, _names(f1, w), _names(t1, w)),
+            secondary=(a2, _names(f2, w), _names(t2, w)),
+            markers=_names(s["markers"], w),
+            flat=bool(s.get("flat", False)),
+        )
+    except (KeyError, ValueError, TypeError) as exc:
+        raise MarkerSetError(
+            f"{w}: needs name, body, origin, primary = [axis, from, to], secondary, "
+            f"markers ({type(exc).__name__}: {exc})."
+        ) from None
+    if a1 not in _AXES or a2 not in _AXES or a1 == a2:
+        raise MarkerSetError(f"{w}: primary and secondary axes must be two of x, y, z.")
+    return seg
+
+
+def _length(ln: dict, w: str) -> Length:
+    try:
+        a, b = ln["between"]
+        fa, fb = ln["model"]
+        return Length(
+            name=str(ln["name"]),
+            a=_names(a, w),
+            b=_names(b, w),
+            model=(str(fa), str(fb)),
+            scale=_names(ln["scale"], w),
+            axes=str(ln.get("axes", "xyz")),
+            stature=bool(ln.get("stature", False)),
+        )
+    except (KeyError, ValueError, TypeError) as exc:
+        raise MarkerSetError(
+            f"{w}: needs name, between = [A, B], model = [frame_a, frame_b], scale "
+            f"({type(exc).__name__}: {exc})."
+        ) from None
+
+
+def _placement(pl: dict, w: str, seg_names: set[str]) -> Placement:
+    try:
+        out = Placement(
+            name=str(pl["name"]),
+            parent=str(pl["parent"]),
+            point=_names(pl["point"], w),
+            joints=_names(pl["joints"], w),
+        )
+    except (KeyError, TypeError) as exc:
+        raise MarkerSetError(f"{w}: needs name, parent, point, joints ({exc}).") from None
+    if out.parent not in seg_names:
+        raise MarkerSetError(f"{w}: parent {pl['parent']!r} is not a segment of the set.")
+    return out
+
+
+def load_markerset(name_or_path: str | os.PathLike) -> MarkerSet:
+    """A bundled marker set by name (``"plug_in_gait"``) or a TOML file by path."""
+    p = _resolve(name_or_path)
     where = f"marker-set file {str(p)!r}"
     try:
         d = tomllib.loads(p.read_text("utf-8"))
@@ -284,102 +376,22 @@ def load_markerset(name_or_path: str | os.PathLike) -> MarkerSet:
         raise MarkerSetError(f"{where} has no [markerset] table; it is not a marker set.")
     head = d["markerset"]
     points = list(d.get("point", []))
-    derived: set[str] = set()
-    for i, pt in enumerate(points):
-        w = f"{where}, point {i + 1}"
-        if not isinstance(pt.get("name"), str):
-            raise MarkerSetError(f"{w}: needs a name.")
-        if pt.get("method") not in _METHODS:
-            raise MarkerSetError(
-                f"{w} ({pt.get('name')}): method {pt.get('method')!r} is not one of {_METHODS}."
-            )
-        m = pt["method"]
-        need = {
-            "mean": ("of",),
-            "offset": ("marker", "direction"),
-            "harrington2007": ("asis", "psis", "side"),
-        }[m]
-        lack = [k for k in need if k not in pt]
-        if (
-            m == "offset"
-            and "distance" not in pt
-            and not ("distance_ratio" in pt and "ratio_of" in pt)
-        ):
-            lack.append("distance (or distance_ratio and ratio_of)")
-        if lack:
-            raise MarkerSetError(f"{w} ({pt['name']}): method {m!r} needs {lack}.")
-        if m == "offset":
-            dr = pt["direction"]
-            if not (isinstance(dr, list) and len(dr) == 2):
-                raise MarkerSetError(f"{w}: direction must be [from, to].")
-            pt["direction"] = [_names(dr[0], w), _names(dr[1], w)]
-        if m == "harrington2007" and pt["side"] not in ("left", "right"):
-            raise MarkerSetError(f"{w}: side must be 'left' or 'right'.")
-        derived.add(pt["name"])
-    segs = []
-    for i, s in enumerate(d.get("segment", [])):
-        w = f"{where}, segment {i + 1} ({s.get('name')})"
-        try:
-            a1, f1, t1 = s["primary"]
-            a2, f2, t2 = s["secondary"]
-            seg = Segment(
-                name=str(s["name"]),
-                body=str(s["body"]),
-                origin=_names(s["origin"], w),
-                primary=(a1, _names(f1, w), _names(t1, w)),
-                secondary=(a2, _names(f2, w), _names(t2, w)),
-                markers=_names(s["markers"], w),
-                flat=bool(s.get("flat", False)),
-            )
-        except (KeyError, ValueError, TypeError) as exc:
-            raise MarkerSetError(
-                f"{w}: needs name, body, origin, primary = [axis, from, to], secondary, "
-                f"markers ({type(exc).__name__}: {exc})."
-            ) from None
-        if a1 not in _AXES or a2 not in _AXES or a1 == a2:
-            raise MarkerSetError(f"{w}: primary and secondary axes must be two of x, y, z.")
-        segs.append(seg)
+    derived = {_point(pt, f"{where}, point {i + 1}") for i, pt in enumerate(points)}
+    segs = [
+        _segment(s, f"{where}, segment {i + 1} ({s.get('name')})")
+        for i, s in enumerate(d.get("segment", []))
+    ]
     if not segs:
         raise MarkerSetError(f"{where} defines no [[segment]].")
-    lengths = []
-    for i, ln in enumerate(d.get("length", [])):
-        w = f"{where}, length {i + 1} ({ln.get('name')})"
-        try:
-            a, b = ln["between"]
-            fa, fb = ln["model"]
-            lengths.append(
-                Length(
-                    name=str(ln["name"]),
-                    a=_names(a, w),
-                    b=_names(b, w),
-                    model=(str(fa), str(fb)),
-                    scale=_names(ln["scale"], w),
-                    axes=str(ln.get("axes", "xyz")),
-                    stature=bool(ln.get("stature", False)),
-                )
-            )
-        except (KeyError, ValueError, TypeError) as exc:
-            raise MarkerSetError(
-                f"{w}: needs name, between = [A, B], model = [frame_a, frame_b], scale "
-                f"({type(exc).__name__}: {exc})."
-            ) from None
-    placements = []
+    lengths = [
+        _length(ln, f"{where}, length {i + 1} ({ln.get('name')})")
+        for i, ln in enumerate(d.get("length", []))
+    ]
     seg_names = {s.name for s in segs}
-    for i, pl in enumerate(d.get("placement", [])):
-        w = f"{where}, placement {i + 1} ({pl.get('name')})"
-        try:
-            placements.append(
-                Placement(
-                    name=str(pl["name"]),
-                    parent=str(pl["parent"]),
-                    point=_names(pl["point"], w),
-                    joints=_names(pl["joints"], w),
-                )
-            )
-        except (KeyError, TypeError) as exc:
-            raise MarkerSetError(f"{w}: needs name, parent, point, joints ({exc}).") from None
-        if placements[-1].parent not in seg_names:
-            raise MarkerSetError(f"{w}: parent {pl['parent']!r} is not a segment of the set.")
+    placements = [
+        _placement(pl, f"{where}, placement {i + 1} ({pl.get('name')})", seg_names)
+        for i, pl in enumerate(d.get("placement", []))
+    ]
     ms = MarkerSet(
         name=str(head.get("name", p.stem)),
         source=str(p),
