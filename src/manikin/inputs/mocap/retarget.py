@@ -256,7 +256,7 @@ def retarget(
     )
     # B_a = 0.1: some manikin joints (forearm pronation, head rotation) are barely seen by the
     # joint centres; the plant's damping keeps them well posed (0.01 lets them spin)
-    opt = options or TrackingOptions(B_a=0.1)
+    opt = options or TrackingOptions(B_a=0.1, max_step_s=0.0025)  # h ≤ 2.5 ms: see docs §7
     opt.progress = progress
     traj = track(virt, cal, scene=scene, options=opt)
     # -- inter-segment angles: recording vs manikin --------------------------------------------

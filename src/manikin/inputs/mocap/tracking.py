@@ -130,6 +130,36 @@ else:  # pragma: no cover
     _cluster_kernel = _cluster_numpy
 
 
+def _drift_py(dJ, Jw, mask, v, gidx, X, V, out):
+    """Drift acceleration a = J̇v of every marker point at constant v into ``out`` (n, 3):
+    with (a_O, α) = J̇_g v and ω = J_ω,g v of its body g (WORLD, on the body's support),
+    a = a_O + α × x + ω × ẋ (ẋ = V, the point velocity J v, (n·3,))."""
+    G = mask.shape[0]
+    nv = v.shape[0]
+    acc6 = np.zeros((G, 6))
+    om = np.zeros((G, 3))
+    for g in range(G):
+        for c in range(nv):
+            if mask[g, c] != 0.0:
+                vc = v[c]
+                for i in range(6):
+                    acc6[g, i] += dJ[i, c] * vc
+                for i in range(3):
+                    om[g, i] += Jw[3 + i, c] * vc
+    for m in range(gidx.shape[0]):
+        g = gidx[m]
+        ax, ay, az = acc6[g, 3], acc6[g, 4], acc6[g, 5]
+        wx, wy, wz = om[g, 0], om[g, 1], om[g, 2]
+        x0, x1, x2 = X[m, 0], X[m, 1], X[m, 2]
+        v0, v1, v2 = V[3 * m], V[3 * m + 1], V[3 * m + 2]
+        out[m, 0] = acc6[g, 0] + ay * x2 - az * x1 + wy * v2 - wz * v1
+        out[m, 1] = acc6[g, 1] + az * x0 - ax * x2 + wz * v0 - wx * v2
+        out[m, 2] = acc6[g, 2] + ax * x1 - ay * x0 + wx * v1 - wy * v0
+
+
+_drift_kernel = _njit(cache=True)(_drift_py) if _njit is not None else _drift_py
+
+
 class ClusterGroup:
     """Shared evaluation of all :class:`MarkerCluster` ports of one model: one pass over every
     marker per (data, q, t) (one compiled call), each port then copies its rows."""
@@ -561,9 +591,11 @@ class _Run:
         self.c_mid = 0.5 * h if opt.spring == "midpoint" else 0.0
         self.mstarts = np.array([p._a for p in ports], dtype=np.int64)
         self.data2 = step.pm.createData()
+        self.data3 = step.pm.createData()
         self.prev_active = np.zeros(group.gidx.size, dtype=bool)
         nm, nv = group.gidx.size, step.nv
         self.hold_steps_negative = 0  # steps whose sample-and-hold work created energy
+        self._pending: tuple | None = None  # a step whose end point is read at the next one
         self._H = np.zeros((len(group.joints), 4, 4))
         self._buf = (np.zeros((nm, 3)), np.zeros((nm, 3, nv)), np.zeros((nm, 3)), np.zeros((nm, 3)))
 
@@ -654,10 +686,12 @@ class _Run:
         self.cstatus[k] = str(sol.status)
         self.infeasible_steps[k] += sol.status == "infeasible"
 
-    def _along(self, q: np.ndarray, v: np.ndarray, t: float, tau: float) -> tuple:
+    def _along(self, q: np.ndarray, v: np.ndarray, t: float, tau: float, line=None) -> tuple:
         """(e, ẋ) (n·3,) of every marker at τ along the step: q(τ) = q ⊕ τv, the targets on
-        their straight lines at t + τ (inactive markers: zeros)."""
+        their straight lines at t + τ (inactive markers: zeros).  ``line``: (p0, slope,
+        active, t0) of the step's interval (default: the group's current one)."""
         st, g, d = self.step, self.group, self.data2
+        p0, sl, act, t0 = line if line is not None else (g.p0, g.sl, g.act, g.t0[0])
         qt = pin.integrate(st.pm, q, tau * v)
         pin.computeJointJacobians(st.pm, d, qt)
         oMi = d.oMi.tolist()
@@ -665,12 +699,31 @@ class _Run:
         for i, j in enumerate(g.joints):
             H[i] = oMi[j].np
         E, JJ, RR, X = self._buf
-        dt = float(t) + tau - g.t0[0]
-        _cluster_kernel(H, g.gidx, g.off, g.p0, g.sl, g.act, dt, d.J, g.mask, E, JJ, RR, X)
-        return E.reshape(-1), (JJ @ v).reshape(-1)
+        dt = float(t) + tau - t0
+        _cluster_kernel(H, g.gidx, g.off, p0, sl, act, dt, d.J, g.mask, E, JJ, RR, X)
+        return E.reshape(-1), JJ.reshape(-1, v.size) @ v
+
+    def _drift(self, q: np.ndarray, v: np.ndarray, Jw: np.ndarray, X: np.ndarray, V) -> Any:
+        """a = J̇v (n·3,) of the marker points X at q with constant v (``Jw``: data.J at q)."""
+        pin.computeJointJacobiansTimeVariation(self.step.pm, self.data3, q, v)
+        a = np.empty((X.shape[0], 3))
+        g = self.group
+        _drift_kernel(self.data3.dJ, Jw, g.mask, v, g.gidx, X, V, a)
+        return a.reshape(-1)
+
+    def _f(self, r, e, xd, a):
+        """(f, f′) for the three integrands at one point of the step: f_s = Wᵀr, f_d = uᵀB_c u,
+        f_b = Wᵀẋ, with u = r − ẋ, W = Ke + B_c u, and ė = u, u̇ = −a, Ẇ = Ku − B_c a."""
+        Kr, Br = self.Kr, self.Br
+        u = r - xd
+        W = Kr * e + Br * u
+        Wd = Kr * u - Br * a
+        f = np.stack([W * r, Br * u * u, W * xd])
+        fp = np.stack([Wd * r, -2.0 * Br * u * a, Wd * xd + W * a])
+        return f, fp
 
     def accumulate(self, terms, dc: float, q: np.ndarray, v: np.ndarray, t: float) -> None:
-        """Add one step's energies, integrated along the step by Simpson's rule.
+        """Start one step's energy integrals; :meth:`finish` closes them at the next step.
 
         Over a step the plant velocity v is held, the body moves on q(τ) = q ⊕ τv and the
         targets on straight lines p(τ) (slope r).  For every marker, with the *physical* port
@@ -679,9 +732,13 @@ class _Run:
 
             Wᵀr = d(½K|e|²)/dτ + (r − ẋ)ᵀB_c(r − ẋ) + Wᵀẋ
 
-        holds exactly.  Its three right-hand terms (target work Wᵀr, damper uᵀB_c u with
-        u = r − ẋ, work to the body Wᵀẋ) are integrated over [0, h] by Simpson's rule, from
-        the kinematics at τ = 0, h/2 and h (error O(h⁵) per step); ΔS is exact (states).  The
+        holds exactly.  Its three right-hand terms f (target work, damper with u = r − ẋ, work
+        to the body) are integrated over [0, h] by the two-point Hermite rule
+
+            ∫₀ʰ f dτ ≈ h/2 (f(0) + f(h)) + h²/12 (f′(0) − f′(h))      (error O(h⁵) per step)
+
+        with f′ from the drift acceleration a = J̇v of the marker points at constant v (see
+        :meth:`_f`), at the step's start and at its end q ⊕ hv; ΔS is exact (states).  The
         plant books exactly h W_stepᵀJv = h(vᵀB_a v − λᵀJ_c v), with the force the loop
         applied, W_step = W(0) + cKu(0) (c = ½h for the midpoint spring, 0 for the explicit
         one).  ``E_hold`` is the difference, work to the body − booked: the work of the
@@ -689,24 +746,40 @@ class _Run:
         the path varies).  E_hold > 0 is energy the discrete step dissipates numerically,
         E_hold < 0 energy it creates (docs/mocap.md §5).
         """
-        st, h, n, en = self.step, self.h, self.n, self.energies
+        st, h, g = self.step, self.h, self.group
         V, W, u, r = terms["V"], terms["W"], terms["u"], st.r
-        Kr, Br = self.Kr, self.Br
-        c0, c1 = h / 6.0, 4.0 * h / 6.0
-        fs = c0 * (W * r)
-        fd = c0 * (Br * u * u)
-        fb = c0 * (W * V)
-        for c, tau in ((c1, 0.5 * h), (c0, h)):
-            e_t, xd = self._along(q, v, t, tau)
-            u_t = r - xd
-            W_t = Kr * e_t + Br * u_t
-            fs += c * (W_t * r)
-            fd += c * (Br * u_t * u_t)
-            fb += c * (W_t * xd)
-        booked = h * (W + self.c_mid * Kr * u) * V
-        red = np.add.reduceat(np.stack([fs, fd, fb - booked]), self.starts, axis=1)
+        a = self._drift(q, v, st.data.J, g.X, V)
+        f, fp = self._f(r, st.e, V, a)
+        booked = h * (W + self.c_mid * self.Kr * u) * V
+        line = (g.p0.copy(), g.sl.copy(), g.act.copy(), float(g.t0[0]))
+        part = 0.5 * h * f + (h * h / 12.0) * fp
+        part[2] -= booked
+        self._pending = (part, r.copy(), v.copy(), q.copy(), t, line, dc, terms["D_Ba"])
+
+    def finish(self) -> None:
+        """Close the pending step with its end point τ = h, read from the group's evaluation at
+        the next step's start (the same configuration q ⊕ hv and, the target lines being
+        continuous, the same targets) when every marker keeps its active state; else computed
+        (``_along``)."""
+        pend = self._pending
+        if pend is None:
+            return
+        self._pending = None
+        part, r, v, q, t, line, dc, D_Ba = pend
+        h, n, en, g = self.h, self.n, self.energies, self.group
+        if g._data is not None and np.array_equal(g.act, line[2]):
+            e_h = g.E.reshape(-1)
+            xd = g.JJ.reshape(-1, v.size) @ v
+            X, Jw, q1 = g.X, g._data.J, g._q
+        else:  # a marker switched at this frame (or no evaluation): the old lines, computed
+            e_h, xd = self._along(q, v, t, h, line)
+            X, Jw, q1 = self._buf[3], self.data2.J, pin.integrate(self.step.pm, q, h * v)
+        a_h = self._drift(q1, v, Jw, X, xd)
+        f, fp = self._f(r, e_h, xd, a_h)
+        tot = part + 0.5 * h * f - (h * h / 12.0) * fp
+        red = np.add.reduceat(tot, self.starts, axis=1)
         en[:n] += red[0]
-        en[n] += h * terms["D_Ba"]
+        en[n] += h * D_Ba
         en[n + 1 : 2 * n + 1] += red[1]
         en[2 * n + 1] += h * dc
         self.E_h += red[2]
@@ -778,6 +851,7 @@ def track(
             group.invalidate()
             # one control step at (t_k, q_k); its evaluation is row k
             q_next, va = _safe_step(step, lim, q, tk)
+            run.finish()  # the previous step ends at (q_k, t_k): its end point is this one's
             terms = run.terms(va)
             run.switch_energy(k, allp[k])
             dc = run.constraint_power(va, None)
@@ -793,6 +867,7 @@ def track(
             q = q_next
             for s in range(1, n_sub):
                 q_next, va = _safe_step(step, lim, q, tk + s * h)
+                run.finish()
                 terms = run.terms(va)
                 run.accumulate(terms, run.constraint_power(va, k), q, va, tk + s * h)
                 q = q_next
