@@ -160,6 +160,22 @@ def _drift_py(dJ, Jw, mask, v, gidx, X, V, out):
 _drift_kernel = _njit(cache=True)(_drift_py) if _njit is not None else _drift_py
 
 
+def _hermite_py(r, e, xd, a, Kr, Br, w0, w1, out):
+    """out[0..2] += w0 f + w1 f′ per row for the three integrands at one end of a step
+    (f_s = Wᵀr, f_d = uᵀB_c u, f_b = Wᵀẋ; u = r − ẋ, W = Ke + B_c u, Ẇ = Ku − B_c a;
+    f_s′ = Ẇᵀr, f_d′ = −2uᵀB_c a, f_b′ = Ẇᵀẋ + Wᵀa), see _Run.accumulate."""
+    for i in range(r.shape[0]):
+        u = r[i] - xd[i]
+        W = Kr[i] * e[i] + Br[i] * u
+        Wd = Kr[i] * u - Br[i] * a[i]
+        out[0, i] += w0 * W * r[i] + w1 * Wd * r[i]
+        out[1, i] += w0 * Br[i] * u * u - w1 * 2.0 * Br[i] * u * a[i]
+        out[2, i] += w0 * W * xd[i] + w1 * (Wd * xd[i] + W * a[i])
+
+
+_hermite_kernel = _njit(cache=True)(_hermite_py) if _njit is not None else _hermite_py
+
+
 class ClusterGroup:
     """Shared evaluation of all :class:`MarkerCluster` ports of one model: one pass over every
     marker per (data, q, t) (one compiled call), each port then copies its rows."""
@@ -711,17 +727,6 @@ class _Run:
         _drift_kernel(self.data3.dJ, Jw, g.mask, v, g.gidx, X, V, a)
         return a.reshape(-1)
 
-    def _f(self, r, e, xd, a):
-        """(f, f′) for the three integrands at one point of the step: f_s = Wᵀr, f_d = uᵀB_c u,
-        f_b = Wᵀẋ, with u = r − ẋ, W = Ke + B_c u, and ė = u, u̇ = −a, Ẇ = Ku − B_c a."""
-        Kr, Br = self.Kr, self.Br
-        u = r - xd
-        W = Kr * e + Br * u
-        Wd = Kr * u - Br * a
-        f = np.stack([W * r, Br * u * u, W * xd])
-        fp = np.stack([Wd * r, -2.0 * Br * u * a, Wd * xd + W * a])
-        return f, fp
-
     def accumulate(self, terms, dc: float, q: np.ndarray, v: np.ndarray, t: float) -> None:
         """Start one step's energy integrals; :meth:`finish` closes them at the next step.
 
@@ -738,7 +743,7 @@ class _Run:
             ∫₀ʰ f dτ ≈ h/2 (f(0) + f(h)) + h²/12 (f′(0) − f′(h))      (error O(h⁵) per step)
 
         with f′ from the drift acceleration a = J̇v of the marker points at constant v (see
-        :meth:`_f`), at the step's start and at its end q ⊕ hv; ΔS is exact (states).  The
+        ``_hermite_py``), at the step's start and at its end q ⊕ hv; ΔS is exact (states).  The
         plant books exactly h W_stepᵀJv = h(vᵀB_a v − λᵀJ_c v), with the force the loop
         applied, W_step = W(0) + cKu(0) (c = ½h for the midpoint spring, 0 for the explicit
         one).  ``E_hold`` is the difference, work to the body − booked: the work of the
@@ -749,11 +754,10 @@ class _Run:
         st, h, g = self.step, self.h, self.group
         V, W, u, r = terms["V"], terms["W"], terms["u"], st.r
         a = self._drift(q, v, st.data.J, g.X, V)
-        f, fp = self._f(r, st.e, V, a)
-        booked = h * (W + self.c_mid * self.Kr * u) * V
+        part = np.zeros((3, r.size))
+        part[2] = -h * (W + self.c_mid * self.Kr * u) * V  # booked by the plant
+        _hermite_kernel(r, st.e, V, a, self.Kr, self.Br, 0.5 * h, h * h / 12.0, part)
         line = (g.p0.copy(), g.sl.copy(), g.act.copy(), float(g.t0[0]))
-        part = 0.5 * h * f + (h * h / 12.0) * fp
-        part[2] -= booked
         self._pending = (part, r.copy(), v.copy(), q.copy(), t, line, dc, terms["D_Ba"])
 
     def finish(self) -> None:
@@ -775,9 +779,8 @@ class _Run:
             e_h, xd = self._along(q, v, t, h, line)
             X, Jw, q1 = self._buf[3], self.data2.J, pin.integrate(self.step.pm, q, h * v)
         a_h = self._drift(q1, v, Jw, X, xd)
-        f, fp = self._f(r, e_h, xd, a_h)
-        tot = part + 0.5 * h * f - (h * h / 12.0) * fp
-        red = np.add.reduceat(tot, self.starts, axis=1)
+        _hermite_kernel(r, e_h, xd, a_h, self.Kr, self.Br, 0.5 * h, -h * h / 12.0, part)
+        red = np.add.reduceat(part, self.starts, axis=1)
         en[:n] += red[0]
         en[n] += h * D_Ba
         en[n + 1 : 2 * n + 1] += red[1]
