@@ -18,13 +18,17 @@ releases its stored energy ``½K|p_k − x(q_k)|²``; switching one on stores th
 at once.  Both are kept as a separate term ``E_switch`` (released − engaged, cumulative), so
 that
 
-    E_supplied = ΔS + D_Ba + D_Bc + D_constraints + E_switch + residual
+    E_supplied = ΔS + D_Ba + D_Bc + D_constraints + E_switch + E_hold + residual
 
-holds with the residual of the Euler step alone (docs/control.md §3).
+with ``E_hold`` the work of the sample-and-hold (the force applied constant over a step while
+the spring along the path varies; :meth:`_Run.accumulate`) and the residual that of the
+energy quadrature alone (docs/mocap.md §5).
 
-The loop drives :class:`manikin.sim.simulation.ControlStep` (first-order plant, Euler, the
-:class:`manikin.constraints.stage.ConstraintStage` with joint limits and the floor/scene contacts)
-with ``substeps`` steps per recorded frame and records one row per frame.
+The loop drives :class:`manikin.control.step.ControlStep` (first-order plant, Euler, the
+:class:`manikin.constraints.stage.ConstraintStage` with joint limits, the floor rows of
+:class:`~manikin.inputs.mocap.floor.FloorPlane`, the scene's contacts and optionally Balance)
+with ``substeps`` steps per recorded frame and records one row per frame.  With the midpoint
+spring (default) each marker's damping in the loop is B_c + ½hK (docs/mocap.md §4).
 """
 
 from __future__ import annotations
