@@ -583,12 +583,21 @@ def add_mocap(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--static", metavar="FILE", help="static trial (default: the first frames)")
     p.add_argument("--model", default="auto", metavar="NAME|auto")
     p.add_argument("--scene", metavar="NAME|FILE", help="obstacles besides the floor")
-    p.add_argument("--out", metavar="DIR", help="output folder (refused if it exists)")
+    p.add_argument(
+        "--out",
+        metavar="DIR",
+        help="output folder (refused if it already holds trajectory.npz, summary.json or the "
+        "plots; other files in it are never touched)",
+    )
     p.add_argument("--html", metavar="FILE", help="meshcat animation with the recorded markers")
     p.add_argument("--start", type=float, metavar="S")
     p.add_argument("--end", type=float, metavar="S")
     p.add_argument("--sex", choices=("male", "female"), default="male")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing --out / --html")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace this command's own files in --out (only those) and an existing --html",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_mocap)

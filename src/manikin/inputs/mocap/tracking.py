@@ -654,7 +654,7 @@ class _Run:
         """S(old active set) − S(new active set) at (q_k, t_k), per port (module docstring)."""
         X = self.group.X
         new = self.group.act
-        if k > 0:
+        if k > 0 and not np.array_equal(new, self.prev_active):
             d2 = np.sum((pk - X) ** 2, axis=1)
             d2 = np.where(np.isfinite(d2), d2, 0.0)
             old = self.prev_active
