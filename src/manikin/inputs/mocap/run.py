@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -73,6 +72,41 @@ def infeasible_stretches(
             }
         )
     return out
+
+
+def balance_report(traj: Trajectory) -> dict[str, Any]:
+    """With Balance on: the CoM projection against the support polygon (``com_margin``, m,
+    > 0 inside), and where the balance rows held the motion back — the frames with a
+    ``balance:*`` row pushing (λ > 0), their first and last times, the rows, and the
+    shortfall: the largest segment tracking error over those frames [m] per segment."""
+    cm = traj.channels["com_margin"]
+    fin = cm[np.isfinite(cm)]
+    held = np.zeros(len(traj), dtype=bool)
+    rows: dict[str, int] = {}
+    for k in range(len(traj)):
+        for nm, lam in zip(traj.lam_names[k], traj.lam[k], strict=True):
+            if str(nm).startswith("balance:") and lam > 1e-9:
+                held[k] = True
+                rows[str(nm)] = rows.get(str(nm), 0) + 1
+    seg = traj.channels.get("segment_error")
+    short: dict[str, float] = {}
+    if seg is not None and held.any():
+        with np.errstate(invalid="ignore"):
+            worst = np.nanmax(np.where(held[:, None], seg, np.nan), axis=0)
+        short = {n: float(w) for n, w in zip(traj.port_names, worst, strict=True)}
+    t = traj.t
+    return {
+        "margin_m": traj.metadata.get("parameters", {}).get("balance_margin"),
+        "min_com_margin_m": float(fin.min()) if fin.size else None,
+        "frames_outside_by_1mm": int(np.sum(fin < -1e-3)),
+        "frames_without_support": int(np.sum(~np.isfinite(cm))),
+        "frames_held_by_balance": int(held.sum()),
+        "held_t_first_s": float(t[held][0]) if held.any() else None,
+        "held_t_last_s": float(t[held][-1]) if held.any() else None,
+        "rows": rows,
+        "shortfall_m": short,
+        "feasible": not held.any(),
+    }
 
 
 def _stats(x: np.ndarray) -> dict[str, float | None]:
@@ -146,8 +180,11 @@ def summarize(traj: Trajectory, threshold: float = 0.03) -> dict[str, Any]:
         "max_penetration_m": float(max(0.0, -fin.min())) if fin.size else 0.0,
         "frames_penetrating_1mm": int(np.sum(fin < -PENETRATION_TOL_M)),
     }
+    if "com_margin" in ch:
+        out["balance"] = balance_report(traj)
     eb = mocap_energy_balance(traj)
     out["energy_balance"] = eb.as_dict()
+    out["energy_balance"]["hold_steps_creating_energy"] = meta.get("hold_steps_creating_energy")
     cpu = meta.get("cpu_time_s")
     wall = meta.get("wall_time_s")
     dur = float(traj.t[-1] - traj.t[0])
@@ -226,6 +263,31 @@ def _html(
         v.save_html(path, overwrite=overwrite)
 
 
+#: The files ``run_mocap`` writes into ``out`` (``--overwrite`` replaces these and nothing else).
+OUTPUT_FILES = ("trajectory.npz", "summary.json", "tracking_error.png", "joint_angles.png")
+
+
+def _check_out(outp: Path, overwrite: bool) -> None:
+    """``out`` must be a folder (or not exist); without ``overwrite`` none of
+    :data:`OUTPUT_FILES` may be in it already.  Other files in it are never touched."""
+    if outp.exists() and not outp.is_dir():
+        raise OutputExistsError(
+            f"--out {str(outp)!r} is a file, not a folder; choose a folder for the outputs."
+        )
+    mine = [n for n in OUTPUT_FILES if (outp / n).exists()]
+    if mine and not overwrite:
+        raise OutputExistsError(
+            f"output folder {str(outp)!r} already holds {', '.join(mine)}; pass --overwrite to "
+            "replace these files (only these: other files in the folder are kept) or choose "
+            "another --out."
+        )
+    for n in mine:
+        if (outp / n).is_dir():
+            raise OutputExistsError(
+                f"{str(outp / n)!r} is a folder; move it away, the mocap output needs that name."
+            )
+
+
 def run_mocap(
     path: str | os.PathLike,
     *,
@@ -247,11 +309,8 @@ def run_mocap(
     from manikin.inputs.mocap import read_recording
 
     outp = Path(out) if out is not None else None
-    if outp is not None and outp.exists() and not overwrite:
-        raise OutputExistsError(
-            f"output folder {str(outp)!r} exists; pass --overwrite to replace it or choose "
-            "another --out."
-        )
+    if outp is not None:
+        _check_out(outp, overwrite)
     htmlp = Path(html) if html is not None else None
     if htmlp is not None and htmlp.exists() and not overwrite:
         raise OutputExistsError(
@@ -306,10 +365,8 @@ def run_mocap(
     summary = {"recording": rec.summary(), **summary, **summarize(traj)}
     from manikin._json import json_safe
 
-    if outp is not None:
-        if outp.exists():
-            shutil.rmtree(outp)
-        outp.mkdir(parents=True)
+    if outp is not None:  # only OUTPUT_FILES are (re)written: a user's other files stay
+        outp.mkdir(parents=True, exist_ok=True)
         traj.save(outp / "trajectory.npz")
         summary["plots"] = _plots(traj, outp, summary)
         (outp / "summary.json").write_text(
