@@ -39,6 +39,7 @@ __all__ = [
     "fd_gradient",
     "ShapeSet",
     "obstacle_shapes",
+    "min_distance_between",
 ]
 
 #: Criteria names accepted by the repulsion and visibility agents.
@@ -269,3 +270,44 @@ class ShapeSet:
             M = s.placement if displace is None else displace(s.placement)
             c += self.pair_value(s, M, j)
         return c
+
+
+def min_distance_between(
+    a: Sequence[Shape],
+    b: Sequence[Shape],
+    *,
+    ignore: Sequence[tuple[str, str]] = (),
+    reach: float = 0.05,
+) -> float:
+    """Smallest signed distance [m] (coal; negative: penetration depth) between two sets of
+    world-placed shapes that both move (e.g. the carried bottle against the manikin's body).
+
+    Pairs whose names match an ``ignore`` (a-pattern, b-pattern) pair are left out (the hands
+    that hold the bottle); a pair is passed to coal only when its bounding spheres come within
+    ``reach`` [m]; ``inf`` when none does.
+    """
+    import fnmatch
+
+    import coal
+
+    req, res = coal.DistanceRequest(), coal.DistanceResult()
+    best = math.inf
+    for s in a:
+        ps = s.placement.translation
+        for o in b:
+            if any(fnmatch.fnmatch(s.name, pa) and fnmatch.fnmatch(o.name, pb) for pa, pb in ignore):
+                continue
+            gap = float(np.linalg.norm(ps - o.placement.translation)) - s.bound - o.bound
+            if gap > reach:
+                continue
+            res.clear()
+            phi = coal.distance(
+                s.geometry,
+                _coal_transform(s.placement),
+                o.geometry,
+                _coal_transform(o.placement),
+                req,
+                res,
+            )
+            best = min(best, float(phi))
+    return best

@@ -541,6 +541,8 @@ def body_shapes(
                 G.computeLocalAABB()
                 s.bound = float(G.aabb_radius) + float(np.linalg.norm(G.aabb_center))
             shapes.append(s)
+    # references into gdata.oMg (updated in place by updateGeometryPlacements; no copies): a
+    # shape's placement is the one of the last call with this gdata
     for s, M in zip(shapes, gdata.oMg, strict=True):
-        s.placement = pin.SE3(M)
+        s.placement = M
     return shapes

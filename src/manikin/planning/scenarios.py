@@ -7,7 +7,9 @@ works the same way).
 * ``cockpit_trap`` (Fig. 4–5): the manikin carries the oxygen bottle (the leading object) from
   ``bottle_start`` through the hatch to ``bottle_goal``; rates Collision 1, Attraction 3,
   Operator 9, Manikin 9.  Success: bottle within 2 cm and 3° of its goal, no penetration of the
-  bottle or the manikin deeper than 1 mm.
+  bottle or the manikin deeper than 1 mm into the scene, nor of the bottle into the manikin's
+  body (its hands and forearms, which hold it, excepted; criterion
+  ``bottle_body_min_distance``, logged every tick).
 * ``wall`` (Fig. 6): the mobile arm's base is attracted toward the wall so that its tool reaches
   the ``hole`` on the hole's axis; repulsion and inverse kinematics agents.  Success: tool within
   5 mm of the hole, tool axis within 2° of the hole's axis, no penetration deeper than 1 mm.
@@ -39,7 +41,7 @@ from manikin.planning.agents import (
     vision_errors,
 )
 from manikin.planning.blackboard import VARIABLE_KINDS, Blackboard
-from manikin.planning.criteria import Shape, ShapeSet, obstacle_shapes
+from manikin.planning.criteria import Shape, ShapeSet, min_distance_between, obstacle_shapes
 from manikin.planning.errors import (
     MissingMarkerError,
     TargetOutsideSceneError,
@@ -270,6 +272,8 @@ def _aircraft(
 # ------------------------------------------------------------------------------ cockpit
 #: Grasp points on the bottle axis (local z, m), right and left hand.
 GRASP_Z = {"right_palm": -0.27, "left_palm": -0.10}
+#: Body shapes allowed to touch the carried bottle (the hands that hold it).
+BOTTLE_BODY_IGNORE = (("oxygen_bottle", "*hand*"), ("oxygen_bottle", "*forearm*"))
 
 
 def _cockpit(
@@ -374,6 +378,12 @@ def _cockpit(
             "object_distance": dp,
             "object_angle": da,
             "object_min_distance": min(0.0, body_set.min_distance([oshape], reach=0.002)),
+            "bottle_body_min_distance": min(
+                0.0,
+                min_distance_between(
+                    [oshape], bb.notes["body"], ignore=BOTTLE_BODY_IGNORE, reach=0.002
+                ),
+            ),
             "min_distance": min(0.0, body_set.min_distance(bb.notes["body"], reach=0.002)),
             "grasp_error": ge,
             "head_dispersion": float(np.linalg.norm(bb.variables["head"])),
@@ -386,6 +396,7 @@ def _cockpit(
             c["object_distance"] <= 0.02
             and c["object_angle"] <= math.radians(3.0)
             and c["object_min_distance"] >= -PENETRATION_TOL
+            and c["bottle_body_min_distance"] >= -PENETRATION_TOL
             and c["min_distance"] >= -PENETRATION_TOL
         )
 
