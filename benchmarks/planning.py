@@ -73,22 +73,26 @@ def cpu() -> str:
 
 
 def tick_times(seeds=(5, 6, 7)) -> dict:
-    ts = []
+    ts, cs = [], []
     for s in seeds:
         m = build("aircraft_trap", seed=s)
         for k in range(400):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             rec = m.tick()
-            dt = time.perf_counter() - t
+            dt, dc = time.perf_counter() - t, time.process_time() - c
             if k >= 5:
                 ts.append(dt)
+                cs.append(dc)
             c = rec["criteria"]
             if m.success_fn(m.bb, c):
                 break
     a = np.array(ts) * 1e3
+    b = np.array(cs) * 1e3
     return {
         "n_ticks": len(a),
         "median_ms": float(np.median(a)),
+        "cpu_median_ms": float(np.median(b)),
+        "cpu_mean_ms": float(np.mean(b)),
         "p90_ms": float(np.percentile(a, 90)),
         "agents": ["Repulsion", "Visual", "Cone"],
     }
@@ -96,7 +100,9 @@ def tick_times(seeds=(5, 6, 7)) -> dict:
 
 def mas_run(name: str, seed: int, operator: bool, budget: float) -> dict:
     m = build(name, seed=seed, operator=operator)
+    c0 = time.process_time()
     res = m.run(3000, time_budget=budget)
+    cpu_s = time.process_time() - c0
     xy = res.q[:, :2]
     out = {
         "seed": seed,
@@ -105,6 +111,7 @@ def mas_run(name: str, seed: int, operator: bool, budget: float) -> dict:
         "success": res.success,
         "ticks": res.ticks,
         "wall_s": res.wall_time_s,
+        "cpu_s": cpu_s,
         "base_path_m": float(np.sum(np.linalg.norm(np.diff(xy, axis=0), axis=1))),
         "q_final": res.q[-1].tolist(),
     }
@@ -431,6 +438,10 @@ def summary(rows: list[dict], key_time: str, within: float = 10.0) -> dict:
         "success_rate": len(ok) / max(len(rows), 1),
         f"success_within_{within:g}s": sum(1 for r in ok if r[key_time] <= within),
     }
+    if ok and all("cpu_s" in r for r in rows):
+        # process CPU time: what the run costs, whatever the machine's load
+        out[f"success_within_{within:g}s_cpu"] = sum(1 for r in ok if r["cpu_s"] <= within)
+        out["median_cpu_s"] = float(np.median([r["cpu_s"] for r in ok]))
     if ok:
         out["median_time_s"] = float(np.median([r[key_time] for r in ok]))
         for k in (

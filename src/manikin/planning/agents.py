@@ -488,7 +488,7 @@ class HeadOrientation(Agent):
 
     def propose(self, bb: Blackboard):
         eyes = bb.frames[self.frame]
-        e_a, e_t, ang = vision_errors(eyes, bb.targets[self.target])
+        e_a, e_t, ang = cached_vision_errors(bb, eyes, bb.targets[self.target])
         a, b, t = bb.variables["head"]
         (alo, ahi), (tlo, thi) = bb.notes["head_limits"]["alpha"], bb.notes["head_limits"]["theta"]
         k = self.comfort
@@ -563,15 +563,15 @@ class Visibility(Agent):
         self.steps = np.array([h_pos, h_pos, h_or])
 
     def sight_length(self, bb: Blackboard, S: np.ndarray) -> float:
-        return sight_length(
-            bb.notes["obstacles"], S, np.asarray(bb.targets[self.target], float), self.clearance
+        return cached_sight_length(
+            bb, bb.notes["obstacles"], S, np.asarray(bb.targets[self.target], float), self.clearance
         )
 
     def propose(self, bb: Blackboard):
         eyes = bb.frames[self.frame]
         S = eyes.translation
         T = np.asarray(bb.targets[self.target], float)
-        _, _, ang = vision_errors(eyes, T)
+        _, _, ang = cached_vision_errors(bb, eyes, T)
         eps = bb.cone_angle
         eps = (
             min(bb.cone_max, eps + self.cone_step)
@@ -608,6 +608,22 @@ class Visibility(Agent):
         g = fd_gradient(f, 3, self.steps)
         step = np.concatenate([_newton_step(L, g[:2]), _newton_step(L, g[2:])])
         return {"base": step}, writes, info
+
+
+def cached_vision_errors(bb: Blackboard, eyes: pin.SE3, target: Any) -> tuple:
+    """:func:`vision_errors` through the blackboard's per-state cache (exact-input key)."""
+    T = np.asarray(target, float)
+    key = ("vision", eyes.homogeneous.tobytes(), T.tobytes())
+    return bb.cached(key, lambda: vision_errors(eyes, T))
+
+
+def cached_sight_length(
+    bb: Blackboard, obstacles: list, S: np.ndarray, T: np.ndarray, clearance: float = 0.01
+) -> float:
+    """:func:`sight_length` through the blackboard's per-state cache (exact-input key)."""
+    S, T = np.asarray(S, float), np.asarray(T, float)
+    key = ("sight", id(obstacles), S.tobytes(), T.tobytes(), float(clearance))
+    return bb.cached(key, lambda: sight_length(obstacles, S, T, clearance))
 
 
 def segment_boxes_length(a: np.ndarray, b: np.ndarray, boxes: list) -> np.ndarray:

@@ -107,6 +107,9 @@ class Contribution:
     info: dict[str, float] = field(default_factory=dict)
 
 
+_MISSING = object()
+
+
 @dataclass
 class Blackboard:
     """The shared state of one planning run (see the module docstring)."""
@@ -130,6 +133,18 @@ class Blackboard:
     object_pose: pin.SE3 | None = None
     #: Free-form values written by agents (``Contribution.writes``) and read by others.
     notes: dict[str, Any] = field(default_factory=dict)
+    #: Values computed from the current state, keyed by their exact inputs (see :meth:`cached`);
+    #: emptied by the master after each control step.
+    cache: dict[Any, Any] = field(default_factory=dict, repr=False)
+
+    def cached(self, key: Any, fn: Any) -> Any:
+        """``fn()``, computed once per ``key`` until :attr:`cache` is emptied: the agents and
+        the criteria of a tick share e.g. the sight segment's length.  ``key`` must hold every
+        input of ``fn`` (e.g. the bytes of the points), so a cached value is never stale."""
+        v = self.cache.get(key, _MISSING)
+        if v is _MISSING:
+            v = self.cache[key] = fn()
+        return v
 
     def __post_init__(self) -> None:
         self.delta_pos = check_delta("delta_pos (Δ_pos)", self.delta_pos)

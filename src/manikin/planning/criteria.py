@@ -295,7 +295,9 @@ def min_distance_between(
     for s in a:
         ps = s.placement.translation
         for o in b:
-            if any(fnmatch.fnmatch(s.name, pa) and fnmatch.fnmatch(o.name, pb) for pa, pb in ignore):
+            if any(
+                fnmatch.fnmatch(s.name, pa) and fnmatch.fnmatch(o.name, pb) for pa, pb in ignore
+            ):
                 continue
             gap = float(np.linalg.norm(ps - o.placement.translation)) - s.bound - o.bound
             if gap > reach:

@@ -428,6 +428,7 @@ class Master:
                 bb.notes[key] = val
         clipped = self.realiser.clip(bb)
         bb.q = self.realiser.realise(bb)
+        bb.cache.clear()
         self.realiser.read_back(bb)
         if self.refresh is not None:
             self.refresh(bb)

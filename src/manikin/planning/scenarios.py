@@ -37,8 +37,8 @@ from manikin.planning.agents import (
     Operator,
     Repulsion,
     Visibility,
-    sight_length,
-    vision_errors,
+    cached_sight_length,
+    cached_vision_errors,
 )
 from manikin.planning.blackboard import VARIABLE_KINDS, Blackboard
 from manikin.planning.criteria import Shape, ShapeSet, min_distance_between, obstacle_shapes
@@ -126,6 +126,7 @@ def _body_refresh(model: Any, obstacles: list[Shape], frames: tuple[str, ...]):
     fids = {f: model.frame_id(f) for f in frames}
 
     def refresh(bb: Blackboard) -> None:
+        bb.cache.clear()  # a new state: nothing computed from the old one is kept
         state["shapes"] = body_shapes(model, data, gdata, bb.q, state["shapes"])
         bb.notes["body"] = state["shapes"]
         bb.notes["data"] = data
@@ -227,7 +228,7 @@ def _aircraft(
 
     def criteria(bb: Blackboard) -> dict[str, float]:
         eyes = bb.frames["eyes"]
-        _, _, ang = vision_errors(eyes, target)
+        _, _, ang = cached_vision_errors(bb, eyes, target)
         a, b, t = bb.variables["head"]
         inside = all(
             lo - 1e-9 <= v <= hi + 1e-9
@@ -236,7 +237,7 @@ def _aircraft(
             )
         )
         return {
-            "sight_length": sight_length(obstacles, eyes.translation, target),
+            "sight_length": cached_sight_length(bb, obstacles, eyes.translation, target),
             "gaze_angle": ang,
             "cone_angle": bb.cone_angle,
             "head_dispersion": float(np.linalg.norm([a, b, t])),
