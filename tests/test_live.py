@@ -31,11 +31,12 @@ from manikin.planning.live import (
     LiveInputError,
     LiveServer,
     LiveSession,
+    live_ops,
     make_live,
     parse_message,
     replay,
 )
-from manikin.planning.master import Change
+from manikin.planning.master import Change, Master
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -225,8 +226,10 @@ def test_saved_run_replays_byte_for_byte(tmp_path):
 
 def test_make_live_uses_the_scenario_operator_and_the_bottle_leads():
     m = make_live(build("cockpit_trap", operator=True))
-    assert m.leading == "object"
-    assert m.operator_agent.name == "Operator" and m.operator_agent.rate == 9
+    ops = live_ops(m)
+    assert type(m) is Master  # the class is not swapped: the ops are registered on it
+    assert ops.leading == "object"
+    assert ops.operator_agent.name == "Operator" and ops.operator_agent.rate == 9
     assert [a.name for a in m.agents].count("Operator") == 1
     z = float(m.bb.object_pose.translation[2])
     m.submit(Change("target", [0.0, 0.0]))

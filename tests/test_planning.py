@@ -28,7 +28,13 @@ from manikin.planning import (
 )
 from manikin.planning.agents import check_rate, vision_errors
 from manikin.planning.blackboard import VARIABLE_KINDS
-from manikin.planning.criteria import Shape, ShapeSet, fd_gradient, planar_displace
+from manikin.planning.criteria import (
+    Shape,
+    ShapeSet,
+    fd_gradient,
+    min_distance_between,
+    planar_displace,
+)
 from manikin.planning.criteria import segment_box_length as seg_len
 from manikin.planning.errors import (
     AgentRateError,
@@ -36,6 +42,7 @@ from manikin.planning.errors import (
     NormalisationError,
     OperatorFileError,
     OutputExistsError,
+    PlanningError,
     TargetOutsideSceneError,
     UnknownAgentError,
     UnknownScenarioError,
@@ -318,6 +325,32 @@ def test_live_rate_and_state_changes_are_applied_at_the_next_tick_and_logged():
     }
 
 
+def test_registered_change_is_validated_applied_and_logged():
+    m = build("aircraft_trap", seed=4)
+    seen = []
+
+    def validate(c):
+        if not isinstance(c.value, (int, float)) or c.value < 0:
+            raise PlanningError(f"gain {c.value!r} must be a number >= 0.")
+        c.value = float(c.value)
+
+    m.register_change("gain", validate=validate, apply=lambda c: seen.append((m.bb.tick, c.value)))
+    assert m.change_ops[-1] == "gain"
+    with pytest.raises(PlanningError, match="gain"):
+        m.submit(Change("gain", -1))
+    m.tick()
+    m.submit(Change("gain", 2))
+    rec = m.tick()
+    assert seen == [(1, 2.0)]  # applied once, at the next tick, with the normalised value
+    assert rec["changes"] == [
+        {"op": "gain", "agent": None, "value": 2.0, "tick": None, "applied_at": 1}
+    ]
+    with pytest.raises(PlanningError, match="already defined"):
+        m.register_change("rate", validate=validate, apply=validate)
+    with pytest.raises(PlanningError, match="'gain'"):
+        m.submit(Change("gian", 1))  # the unknown-op message lists the registered op
+
+
 def test_same_seed_and_script_give_bit_identical_logs():
     logs = []
     for _ in range(2):
@@ -387,6 +420,19 @@ def test_cockpit_trap_carries_the_bottle_to_its_goal():
     assert np.linalg.norm(M.translation - goal.translation) <= 0.02
     # the bottle never penetrated the bulkhead by more than 1 mm on the way
     assert min(r["criteria"]["object_min_distance"] for r in res.log) >= -1e-3
+    # at the goal the bottle is not inside the manikin's body (hands and forearms excepted)
+    assert res.log[-1]["criteria"]["bottle_body_min_distance"] >= -1e-3
+
+
+def test_min_distance_between_two_moving_sets_against_coal_and_analytic():
+    # two spheres of radius 0.1, centres 0.15 apart: φ = −0.05; the ignored pair is skipped
+    a = Shape("bottle", coal.Sphere(0.1), pin.SE3(np.eye(3), np.zeros(3)), kind="sphere", bound=0.1)
+    b = Shape("pelvis", coal.Sphere(0.1), pin.SE3(np.eye(3), np.array([0.15, 0, 0])), bound=0.1)
+    h = Shape("left_hand", coal.Sphere(0.1), pin.SE3(np.eye(3), np.array([0.0, 0.1, 0])), bound=0.1)
+    assert math.isclose(min_distance_between([a], [b, h], ignore=[("bottle", "*hand*")]), -0.05)
+    assert math.isclose(min_distance_between([a], [b, h]), -0.1)
+    b.placement = pin.SE3(np.eye(3), np.array([1.0, 0, 0]))  # far: beyond the broad phase
+    assert min_distance_between([a], [b], reach=0.05) == math.inf
 
 
 # ------------------------------------------------------------------ bad input

@@ -22,7 +22,8 @@ was pressed since its last action moves the leading object by at most Δ_pos and
 
 Every change made on the page is a :class:`~manikin.planning.master.Change` given to
 :meth:`Master.submit` (validated there, queued, applied at the start of the next tick and
-recorded in that tick's log record).  Two operations are added by :class:`LiveMaster`:
+recorded in that tick's log record).  Two operations are added by :func:`make_live` through
+:meth:`Master.register_change` (:class:`LiveOps`):
 ``operator`` (the increments above) and ``target`` (an intermediate target, world x, y, z).
 :meth:`LiveSession.save` writes the run (``log.json``, ``trajectory.npz``, ``session.json``) at
 any moment; :func:`replay` re-runs the scenario offline and submits the logged live changes
@@ -61,7 +62,8 @@ from manikin.planning.scenarios import build, check_target_in_scene
 
 __all__ = [
     "LiveInputError",
-    "LiveMaster",
+    "LiveOps",
+    "live_ops",
     "Waypoint",
     "LiveSession",
     "LiveServer",
@@ -108,8 +110,9 @@ def _check_vector(name: str, value: Any, sizes: tuple[int, ...]) -> list[float]:
     return out
 
 
-class LiveMaster(Master):
-    """:class:`Master` with two more live operations (same queue, same log):
+class LiveOps:
+    """The two live operations :func:`make_live` registers on a master
+    (:meth:`Master.register_change`; same queue, same log as the master's own):
 
     * ``operator``: value (dx, dy, dz, droll, dpitch, dyaw) [m, rad], added at the applying tick
       k to the live operator agent's stream (tick → increments, as an operator file row); the
@@ -118,42 +121,48 @@ class LiveMaster(Master):
       intermediate target of the :class:`Waypoint` agent (z defaults to the leading object's
       current height when the change is submitted, so the logged value is complete).
 
-    Use :func:`make_live` to turn a built master into one.
+    ``leading``: ``"object"`` (a carried object leads) or ``"base"``; ``operator_agent``: the
+    agent that receives the increments.  Kept in ``master.extensions["live"]``
+    (:func:`live_ops`).
     """
 
-    operator_agent: Operator
-    leading: str
+    def __init__(self, master: Master, leading: str, operator_agent: Operator) -> None:
+        self.master = master
+        self.leading = leading
+        self.operator_agent = operator_agent
 
-    def _validate(self, c: Change) -> None:
-        if c.op == "operator":
-            c.value = _check_vector("operator increment", c.value, (6,))
-        elif c.op == "target":
-            v = _check_vector("target", c.value, (2, 3))
-            if len(v) == 2:
-                v.append(self._leading_z())
-            check_target_in_scene(self.bb.scene, np.array(v), "intermediate target")
-            c.value = v
-        else:
-            super()._validate(c)
+    def validate_operator(self, c: Change) -> None:
+        c.value = _check_vector("operator increment", c.value, (6,))
+
+    def validate_target(self, c: Change) -> None:
+        v = _check_vector("target", c.value, (2, 3))
+        if len(v) == 2:
+            v.append(self._leading_z())
+        check_target_in_scene(self.master.bb.scene, np.array(v), "intermediate target")
+        c.value = v
 
     def _leading_z(self) -> float:
-        if self.leading == "object" and self.bb.object_pose is not None:
-            return float(self.bb.object_pose.translation[2])
+        bb = self.master.bb
+        if self.leading == "object" and bb.object_pose is not None:
+            return float(bb.object_pose.translation[2])
         return 0.0
 
-    def _apply(self, c: Change) -> dict[str, Any]:
-        if c.op not in ("operator", "target"):
-            return super()._apply(c)
-        k = self.bb.tick
-        if c.op == "operator":
-            stream = self.operator_agent.stream
-            assert isinstance(stream, dict)
-            stream[k] = stream.get(k, np.zeros(6)) + np.asarray(c.value, float)
-        else:
-            self.bb.targets[Waypoint.KEY] = np.asarray(c.value, float)
-        d = c.as_dict()
-        d["applied_at"] = k
-        return d
+    def apply_operator(self, c: Change) -> None:
+        k = self.master.bb.tick
+        stream = self.operator_agent.stream
+        assert isinstance(stream, dict)
+        stream[k] = stream.get(k, np.zeros(6)) + np.asarray(c.value, float)
+
+    def apply_target(self, c: Change) -> None:
+        self.master.bb.targets[Waypoint.KEY] = np.asarray(c.value, float)
+
+
+def live_ops(master: Master) -> LiveOps:
+    """The :class:`LiveOps` of a master made live by :func:`make_live`."""
+    ops = master.extensions.get("live")
+    if not isinstance(ops, LiveOps):
+        raise PlanningError("this master is not live; call manikin.planning.live.make_live first.")
+    return ops
 
 
 class Waypoint(Agent):
@@ -200,18 +209,19 @@ class Waypoint(Agent):
         return moves, {}, {"target_distance": dist}
 
 
-def make_live(master: Master, *, operator_rate: int = 1, target_rate: int = 3) -> LiveMaster:
-    """Turn a built :class:`Master` into a :class:`LiveMaster` (same object, same agents).
+def make_live(master: Master, *, operator_rate: int = 1, target_rate: int = 3) -> Master:
+    """Make a built :class:`Master` live: register the :class:`LiveOps` operations
+    ``operator`` and ``target`` on it (:meth:`Master.register_change`); same object, same
+    class, same agents, plus those below; a master already live is returned as it is.
 
     The leading object is the carried object when the blackboard has one, else the base.  The
     scenario's operator agent (if it has one with a file or no stream) receives the live
     increments; otherwise an ``Operator`` agent of rate ``operator_rate`` is added.  A
     :class:`Waypoint` agent ``Target`` (rate ``target_rate``) is added.
     """
-    master.__class__ = LiveMaster  # only methods are added; the state stays as built
-    assert isinstance(master, LiveMaster)
+    if isinstance(master.extensions.get("live"), LiveOps):
+        return master  # already live
     leading = "object" if master.bb.object_pose is not None else "base"
-    master.leading = leading
     op = None
     for a in master.agents:
         if isinstance(a, Operator) and not callable(a.stream) and a.leading == leading:
@@ -225,7 +235,10 @@ def make_live(master: Master, *, operator_rate: int = 1, target_rate: int = 3) -
         op.stream = {}
     else:
         op.stream = {int(k): np.asarray(v, float).copy() for k, v in op.stream.items()}
-    master.operator_agent = op
+    ops = LiveOps(master, leading, op)
+    master.extensions["live"] = ops
+    master.register_change("operator", validate=ops.validate_operator, apply=ops.apply_operator)
+    master.register_change("target", validate=ops.validate_target, apply=ops.apply_target)
     if "Target" not in [a.name for a in master.agents]:
         master.agents.append(Waypoint("Target", target_rate, leading=leading))
     master.bb.targets.setdefault(Waypoint.KEY, None)
@@ -318,7 +331,8 @@ def _scene_outline(scene: Any) -> dict[str, Any]:
 
 
 class LiveSession:
-    """A planner run driven live: a thread ticks the :class:`LiveMaster` at ``tick_hz``.
+    """A planner run driven live: a thread ticks the live :class:`Master` (:func:`make_live`)
+    at ``tick_hz``.
 
     ``scenario``, ``seed``, ``operator``, ``spec`` (a parsed agents file, see
     :mod:`manikin.planning.run`) build the run (and rebuild it on :meth:`reset`).  Changes go
@@ -381,7 +395,7 @@ class LiveSession:
         )
         if self.spec:
             apply_agents_spec(m, self.spec)
-        self.master: LiveMaster = make_live(m)
+        self.master: Master = make_live(m)
         self.qs = [m.bb.q.copy()]
         self.budget = self.max_ticks
         self.success_tick: int | None = None
@@ -626,7 +640,7 @@ class LiveSession:
                 "success_tick": self.success_tick,
                 "cone_angle_deg": math.degrees(bb.cone_angle),
                 "visible": (crit["sight_length"] <= 0.0) if "sight_length" in crit else None,
-                "leading": m.leading,
+                "leading": live_ops(m).leading,
                 "base": bb.variables["base"].tolist(),
                 "object": (
                     bb.object_pose.translation.tolist() if bb.object_pose is not None else None
@@ -684,9 +698,9 @@ class LiveSession:
                 "spec": spec,
                 "ticks": len(m.log),
                 "live": {
-                    "operator_agent": m.operator_agent.name,
-                    "operator_rate": m.operator_agent.rate,
-                    "leading": m.leading,
+                    "operator_agent": live_ops(m).operator_agent.name,
+                    "operator_rate": live_ops(m).operator_agent.rate,
+                    "leading": live_ops(m).leading,
                 },
             }
             (dest / "session.json").write_text(
@@ -713,7 +727,7 @@ def _finite(x: Any) -> Any:
 # ----------------------------------------------------------------------------- replay
 def replay(
     source: str | os.PathLike | dict[str, Any], log: list[dict] | None = None
-) -> tuple[LiveMaster, np.ndarray]:
+) -> tuple[Master, np.ndarray]:
     """Re-run a saved live run offline; returns (master, q after each tick incl. the start).
 
     ``source``: a folder written by :meth:`LiveSession.save`, or the ``session.json`` dict
@@ -841,7 +855,7 @@ class LiveServer:
                             "scenario": s.scenario,
                             "outline": s.outline,
                             "meshcat_url": s.viewer.url if s.viewer is not None else None,
-                            "leading": s.master.leading,
+                            "leading": live_ops(s.master).leading,
                             "push_hz": srv.push_hz,
                         }
                     ),

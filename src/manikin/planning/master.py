@@ -42,7 +42,10 @@ from manikin.planning.blackboard import Blackboard, check_delta
 from manikin.planning.criteria import Shape
 from manikin.planning.errors import PlanningError, UnknownAgentError
 
-__all__ = ["Master", "Realiser", "Change", "RunResult", "local_minimum_report"]
+__all__ = ["Master", "Realiser", "Change", "RunResult", "local_minimum_report", "BUILTIN_OPS"]
+
+#: The master's own live operations (more can be added with :meth:`Master.register_change`).
+BUILTIN_OPS = ("rate", "state", "delta_pos", "delta_or")
 
 
 @dataclass
@@ -298,6 +301,9 @@ class Master:
             self.add_scheduled(c)
         self._best = math.inf
         self._best_tick = 0
+        #: Registered extensions by name (e.g. ``"live"``: the live operations' state).
+        self.extensions: dict[str, Any] = {}
+        self._ops: dict[str, tuple[Callable[[Change], None], Callable[[Change], None]]] = {}
         if refresh is not None:
             refresh(bb)
 
@@ -311,8 +317,41 @@ class Master:
             f"no agent {name!r} in this run; its agents are {[a.name for a in self.agents]}."
         )
 
+    def register_change(
+        self,
+        op: str,
+        *,
+        validate: Callable[[Change], None],
+        apply: Callable[[Change], None],
+    ) -> None:
+        """Add a live operation ``op`` to the master's own (``rate``, ``state``, ``delta_pos``,
+        ``delta_or``): the public extension hook (the live page's ``operator`` and ``target``
+        use it, :func:`manikin.planning.live.make_live`).
+
+        ``validate(change)`` runs when the change is submitted or scheduled (raise a
+        :class:`~manikin.errors.ManikinError` to refuse it; it may normalise ``change.value``
+        in place, and the normalised value is what the log records); ``apply(change)`` runs at
+        the start of the tick that applies it, in queue order, under the master's lock.  The
+        log record of the change is the same as for the master's own operations.
+        """
+        if op in BUILTIN_OPS or op in self._ops:
+            raise PlanningError(
+                f"change operation {op!r} is already defined ({sorted((*BUILTIN_OPS, *self._ops))}"
+                "); register it once, under a new name."
+            )
+        if not (callable(validate) and callable(apply)):
+            raise PlanningError(f"change operation {op!r}: validate and apply must be callables.")
+        self._ops[str(op)] = (validate, apply)
+
+    @property
+    def change_ops(self) -> tuple[str, ...]:
+        """The operations :meth:`submit` accepts (the master's own, then the registered)."""
+        return (*BUILTIN_OPS, *self._ops)
+
     def _validate(self, c: Change) -> None:
-        if c.op == "rate":
+        if c.op in self._ops:
+            self._ops[c.op][0](c)
+        elif c.op == "rate":
             self.agent(str(c.agent))
             c.value = check_rate(str(c.agent), c.value)
         elif c.op == "state":
@@ -324,9 +363,7 @@ class Master:
         elif c.op in ("delta_pos", "delta_or"):
             c.value = check_delta(c.op, c.value)
         else:
-            raise PlanningError(
-                f"unknown change {c.op!r}; use 'rate', 'state', 'delta_pos' or 'delta_or'."
-            )
+            raise PlanningError(f"unknown change {c.op!r}; use one of {list(self.change_ops)}.")
 
     def _checked(self, op: str, value: Any, agent: str | None = None) -> Any:
         c = Change(op, value, agent)
@@ -361,7 +398,9 @@ class Master:
             self.submit(Change("delta_or", orient))
 
     def _apply(self, c: Change) -> dict[str, Any]:
-        if c.op == "rate":
+        if c.op in self._ops:
+            self._ops[c.op][1](c)
+        elif c.op == "rate":
             self.agent(c.agent).rate = int(c.value)
         elif c.op == "state":
             self.agent(c.agent).state = str(c.value)
