@@ -32,6 +32,8 @@ from manikin.planning.criteria import (
     Shape,
     ShapeSet,
     fd_gradient,
+    halfspaces,
+    intersection_volume_area,
     min_distance_between,
     planar_displace,
 )
@@ -167,6 +169,80 @@ def test_depth_and_length_gradients_point_the_same_way(depth, tilt_deg):
     gd, gl = g
     assert gd[0] < 0 and gl[0] < 0
     assert gd @ gl / (np.linalg.norm(gd) * np.linalg.norm(gl)) > 0.9
+
+
+def test_volume_and_surface_of_box_box_overlaps_are_analytic():
+    # axis-aligned: overlap box 0.1 x 0.2 x 0.3 → V = 0.006, S = 2(0.02 + 0.03 + 0.06)
+    a = _box("a", [0.4, 0.4, 0.4], [0.0, 0.0, 0.0])
+    b = _box("b", [0.4, 0.2, 0.3], [0.3, 0.1, 0.05])
+    va, sa = intersection_volume_area(halfspaces(a, a.placement), halfspaces(b, b.placement))
+    assert math.isclose(va, 0.1 * 0.2 * 0.3, rel_tol=1e-9)
+    assert math.isclose(sa, 2 * (0.1 * 0.2 + 0.1 * 0.3 + 0.2 * 0.3), rel_tol=1e-9)
+    assert ShapeSet([a], criterion="volume").value([b]) == pytest.approx(0.006, rel=1e-9)
+    # a unit cube and the same cube turned 45° about z: a regular octagon prism of inradius
+    # 0.5, area 8 (0.5)² tan(π/8) = 2 tan(π/8), height 1
+    c = _box("c", [1.0, 1.0, 1.0], [0.0, 0.0, 0.0])
+    t = _box("t", [1.0, 1.0, 1.0], [0.0, 0.0, 0.0])
+    t.placement = pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, math.pi / 4), np.zeros(3))
+    v, ar = intersection_volume_area(halfspaces(c, c.placement), halfspaces(t, t.placement))
+    oct_area, oct_side = 2 * math.tan(math.pi / 8), math.tan(math.pi / 8)  # side = 2·0.5·tan
+    assert math.isclose(v, oct_area, rel_tol=1e-9)
+    assert math.isclose(ar, 2 * oct_area + 8 * oct_side * 1.0, rel_tol=1e-9)
+    # apart: nothing; touching faces (no interior): nothing
+    far = _box("f", [0.4, 0.4, 0.4], [1.0, 0.0, 0.0])
+    touch = _box("g", [0.4, 0.4, 0.4], [0.4, 0.0, 0.0])
+    for o in (far, touch):
+        assert intersection_volume_area(halfspaces(a, a.placement), halfspaces(o, o.placement)) == (
+            0.0,
+            0.0,
+        )
+
+
+def test_volume_of_a_capsule_inside_a_box_is_the_capsule_volume():
+    # wholly inside: V = π r² L + 4/3 π r³, less the inscribed polytope's deficit (≈ 3 % at 16
+    # sides, → 0 with more); half out through the face x = 0.5 (axis along x, centre on the
+    # face): half of it
+    r, L = 0.05, 0.3
+    box = _box("w", [1.0, 1.0, 1.0], [0.0, 0.0, 0.0])
+    inside = _capsule("c", r, L, pin.SE3(np.eye(3), np.array([0.1, 0.0, 0.0])))
+    V = math.pi * r**2 * L + 4.0 / 3.0 * math.pi * r**3
+    v = ShapeSet([box], criterion="volume").value([inside])
+    assert 0.96 * V <= v <= V
+    hb = halfspaces(box, box.placement)
+    v64 = intersection_volume_area(halfspaces(inside, inside.placement, n=64), hb)[0]
+    assert 0.995 * V <= v64 <= V
+    Ry = pin.rpy.rpyToMatrix(0.0, math.pi / 2, 0.0)
+    half = _capsule("h", r, L, pin.SE3(Ry, np.array([0.5, 0.0, 0.0])))
+    assert math.isclose(ShapeSet([box], criterion="volume").value([half]), v / 2, rel_tol=1e-6)
+
+
+@pytest.mark.parametrize("criterion", ["volume", "surface"])
+def test_volume_and_surface_gradients_point_like_the_depth_gradient(criterion):
+    # a capsule crossing the face x = 0.2 of a box, tilted 30° from the face normal
+    box = _box("b", [0.4, 0.4, 0.4], [0.0, 0.0, 0.0])
+    R = pin.rpy.rpyToMatrix(0.0, math.pi / 2 - math.radians(30.0), 0.0)
+    cap = _capsule("c", 0.03, 0.2, pin.SE3(R, np.array([0.2, 0.0, 0.0])))
+    g = []
+    for ss in (
+        ShapeSet([box], criterion="depth", margin=0.0),
+        ShapeSet([box], criterion=criterion),
+    ):
+        assert ss.value([cap]) > 0
+        g.append(
+            fd_gradient(
+                lambda d, ss=ss: ss.value([cap], lambda M: planar_displace(M, np.zeros(3), *d)),
+                3,
+                np.full(3, 1e-4),
+            )[:2]
+        )
+    gd, gv = g
+    assert gd[0] < 0 and gv[0] < 0
+    assert gd @ gv / (np.linalg.norm(gd) * np.linalg.norm(gv)) > 0.9
+    # and the repulsion agent with this criterion pushes the capsule out (+x)
+    bb = _bb(delta_pos=0.01, delta_or=0.02)
+    bb.notes.update(obstacles=[box], body=[cap])
+    d = Repulsion(criterion=criterion).act(bb).moves["base"]
+    assert d[0] > 0 and math.isclose(np.linalg.norm(d[:2]), 0.01)
 
 
 def test_depth_gradient_against_a_box_is_the_face_normal():

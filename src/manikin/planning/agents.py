@@ -307,9 +307,10 @@ class Repulsion(Agent):
             return ss.value(moving, lambda M: planar_displace(M, pivot, d[0], d[1], d[2]), pairs)
 
         g = fd_gradient(f, 3, self.steps)
-        if self.criterion == "length" and float(g @ g) < 1e-12:
-            # the intersection length is flat here (e.g. a capsule parallel to a face): take
-            # the direction from the depth criterion, the length's value as the size
+        if self.criterion != "depth" and float(g @ g) < 1e-12:
+            # the intersection length (volume, surface) is flat here (e.g. a capsule parallel
+            # to a face, or wholly inside): take the direction from the depth criterion, the
+            # criterion's value as the size
             if self._depth is None:
                 self._depth = ShapeSet(
                     bb.notes["obstacles"], criterion="depth", margin=self.margin, ignore=self.ignore

@@ -12,6 +12,16 @@ carried bottle) and the scene's obstacles:
   obstacle box grown by the capsule radius (for a segment of radius 0, the sight segment ST,
   this is exactly the paper's intersection-line length l = Σ l_i of Fig. 9c).  Boxes only;
   other obstacle shapes fall back to the depth term.
+* ``"volume"``: C = Σ_k V(A_k ∩ B_k), the volume [m³] of the intersection of the two convex
+  bodies (the paper's "volume" alternative); ``"surface"``: C = Σ_k S(A_k ∩ B_k), the area
+  [m²] of the boundary of that intersection body (its "surface").  Each body is a convex
+  polytope {x : N x ≤ d}: a box exactly, a capsule, cylinder or sphere as the convex hull of
+  points on its surface (:data:`POLY_SIDES` = n around the axis: an inscribed polytope, so its
+  volume is under-estimated, by 1 − sin(2π/n)/(2π/n) ≈ 2.6 % for the cylinder part and ≈ 3 %
+  for a whole capsule at n = 16, 0.3 % at n = 64); the intersection is the halfspace
+  intersection of both sets of planes (scipy/Qhull) from an interior point (the Chebyshev
+  centre, a linear programme), its volume and area those of its convex hull.  Pairs with a
+  shape of another kind (a mesh) fall back to the depth term.
 
 Gradients over the planar leading variables x_m = (x, y, θ) are central finite differences as
 in the paper, with the whole moving set displaced rigidly about the base point p_b:
@@ -40,10 +50,16 @@ __all__ = [
     "ShapeSet",
     "obstacle_shapes",
     "min_distance_between",
+    "halfspaces",
+    "intersection_volume_area",
+    "POLY_SIDES",
 ]
 
 #: Criteria names accepted by the repulsion and visibility agents.
-CRITERIA = ("depth", "length")
+CRITERIA = ("depth", "length", "volume", "surface")
+
+#: Sides of the polygon that stands for a round section in the volume/surface criteria.
+POLY_SIDES = 16
 
 
 @dataclass
@@ -226,6 +242,9 @@ class ShapeSet:
             ax = M.rotation[:, 2] * s.half_length
             grown = o.half + s.radius
             return segment_box_length(M.translation - ax, M.translation + ax, o.placement, grown)
+        if self.criterion in ("volume", "surface") and s.kind in _POLY and o.kind in _POLY:
+            v, a = intersection_volume_area(halfspaces(s, M), halfspaces(o, o.placement))
+            return v if self.criterion == "volume" else a
         import coal
 
         self._res.clear()
@@ -313,3 +332,100 @@ def min_distance_between(
             )
             best = min(best, float(phi))
     return best
+
+
+_POLY = ("box", "capsule", "cylinder", "sphere")
+_LOCAL_HULLS: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _local_hull(kind: str, dims: tuple[float, ...], n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(N, d) of the body in its own frame, {x : N x ≤ d}, cached by kind and dimensions."""
+    key = (kind, dims, n)
+    out = _LOCAL_HULLS.get(key)
+    if out is not None:
+        return out
+    if kind == "box":
+        h = np.asarray(dims, float)
+        N = np.vstack([np.eye(3), -np.eye(3)])
+        d = np.concatenate([h, h])
+    else:
+        from scipy.spatial import ConvexHull
+
+        r, hl = dims
+        phi = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+        ring = np.stack([np.cos(phi), np.sin(phi)], axis=1)
+        if kind == "cylinder":
+            pts = [np.column_stack([r * ring, np.full(n, z)]) for z in (-hl, hl)]
+        else:  # capsule (hl ≥ 0) or sphere (hl = 0): latitude rings on the two half-spheres
+            pts = []
+            for k in range(0, n // 4 + 1):
+                lat = 0.5 * np.pi * k / (n // 4)
+                rr, zz = r * math.cos(lat), r * math.sin(lat)
+                for sgn in (-1.0, 1.0):
+                    pts.append(np.column_stack([rr * ring, np.full(n, sgn * (hl + zz))]))
+        P = np.unique(np.round(np.vstack(pts), 12), axis=0)
+        eq = ConvexHull(P).equations  # a·x + b ≤ 0 inside
+        N, d = eq[:, :3], -eq[:, 3]
+    _LOCAL_HULLS[key] = out = (N, d)
+    if len(_LOCAL_HULLS) > 256:
+        _LOCAL_HULLS.pop(next(iter(_LOCAL_HULLS)))
+    return out
+
+
+def halfspaces(s: Shape, M: pin.SE3, n: int = POLY_SIDES) -> tuple[np.ndarray, np.ndarray]:
+    """The convex body of ``s`` placed at M as world halfspaces (N, d): {x : N x ≤ d}.
+
+    A box exactly; a capsule, cylinder or sphere (axis local z) as the convex hull of points on
+    its surface (``n`` around the axis, n/4 + 1 latitude rings per half-sphere).  With the
+    local set {y : N_l y ≤ d_l} and x = R y + p: N = N_l Rᵀ, d = d_l + N p.
+    """
+    if s.kind == "box":
+        N, d = _local_hull("box", tuple(float(v) for v in s.half), n)
+    elif s.kind in ("capsule", "cylinder"):
+        N, d = _local_hull(s.kind, (float(s.radius), float(s.half_length)), n)
+    elif s.kind == "sphere":
+        N, d = _local_hull("capsule", (float(s.radius), 0.0), n)
+    else:
+        from manikin.planning.errors import PlanningError
+
+        raise PlanningError(
+            f"shape {s.name!r} of kind {s.kind!r} has no polytope form; the volume and surface "
+            "criteria take boxes, capsules, cylinders and spheres (use criterion 'depth')."
+        )
+    Nw = N @ M.rotation.T
+    return Nw, d + Nw @ M.translation
+
+
+def intersection_volume_area(
+    a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray], tol: float = 1e-7
+) -> tuple[float, float]:
+    """Volume [m³] and boundary area [m²] of {N_a x ≤ d_a} ∩ {N_b x ≤ d_b} (0, 0 if the
+    intersection has no interior ball of radius > ``tol``).
+
+    Interior point: the Chebyshev centre, max t s.t. N x + t |n_i| ≤ d (scipy ``linprog``,
+    HiGHS); then the halfspace intersection's vertices (Qhull) and their convex hull's volume
+    and area.
+    """
+    from scipy.optimize import linprog
+    from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
+
+    N = np.vstack([a[0], b[0]])
+    d = np.concatenate([a[1], b[1]])
+    nn = np.linalg.norm(N, axis=1)
+    A = np.column_stack([N, nn])
+    res = linprog(
+        c=[0.0, 0.0, 0.0, -1.0],
+        A_ub=A,
+        b_ub=d,
+        bounds=[(None, None)] * 3 + [(0.0, None)],
+        method="highs",
+    )
+    if res.status != 0 or res.x[3] <= tol:
+        return 0.0, 0.0
+    x0 = res.x[:3]
+    try:
+        hs = HalfspaceIntersection(np.column_stack([N, -d]), x0)
+        hull = ConvexHull(hs.intersections)
+    except QhullError:  # a sliver too thin for Qhull: no volume to speak of
+        return 0.0, 0.0
+    return float(hull.volume), float(hull.area)
