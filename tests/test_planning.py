@@ -51,7 +51,7 @@ from manikin.planning.errors import (
 )
 from manikin.planning.master import local_minimum_report
 from manikin.planning.operator_io import read_operator_file
-from manikin.planning.run import run_scenario
+from manikin.planning.run import run_scenario, summarise
 from manikin.planning.scenarios import check_target_in_scene
 from manikin.scene.description import load_scene, scene_from_dict
 
@@ -509,6 +509,74 @@ def test_min_distance_between_two_moving_sets_against_coal_and_analytic():
     assert math.isclose(min_distance_between([a], [b, h]), -0.1)
     b.placement = pin.SE3(np.eye(3), np.array([1.0, 0, 0]))  # far: beyond the broad phase
     assert min_distance_between([a], [b], reach=0.05) == math.inf
+
+
+# ------------------------------------------------------------------ balance in a planner run
+def _com_polygon_distance(m, q: np.ndarray) -> float:
+    """Signed distance [m] of the CoM's floor projection to the support polygon's edges,
+    recomputed here: pinocchio's CoM and cross products on the counter-clockwise hull."""
+    from manikin.constraints.balance import Balance
+
+    c = pin.centerOfMass(m.model, m.model.createData(), q)[:2]
+    V = Balance(m, support="feet", margin=0.0).support_polygon(q)
+    E = np.roll(V, -1, axis=0) - V
+    d = (E[:, 0] * (c[1] - V[:, 1]) - E[:, 1] * (c[0] - V[:, 0])) / np.linalg.norm(E, axis=1)
+    return float(d.min())
+
+
+def test_aircraft_trap_with_balance_keeps_the_com_over_the_feet():
+    m = build("aircraft_trap", balance=True)
+    res = m.run(400)
+    assert res.status == "success", res.local_minimum
+    assert all("constraints" in r for r in res.log)
+    model = m.bb.model
+    d = [_com_polygon_distance(model, q) for q in res.q]
+    assert min(d) >= -1e-3
+    # the logged margin is the same quantity (to the unshrunk polygon)
+    logged = [r["constraints"]["com_margin"] for r in res.log]
+    assert np.allclose(logged, d[1:], atol=1e-9)
+    s = summarise(m, res, "aircraft_trap")
+    assert s["balance"]["min_com_margin_m"] == pytest.approx(min(d[1:]), abs=1e-9)
+    assert s["balance"]["margin_m"] == 0.02
+
+
+def test_reach_with_the_feet_on_the_floor_reports_the_shortfall():
+    # a hand target 0.8 m ahead, below the floor in the hatch: the standing manikin (base held)
+    # cannot reach it; the run ends in a local minimum that says what held it (the lumbar at
+    # its limit; the balance rows, if any) and the summary gives the distance left
+    m = build(
+        "aircraft_trap",
+        reach="right_palm",
+        reach_target=np.array([0.80, -0.15, -0.15]),
+        balance=True,
+        stall_ticks=30,
+    )
+    res = m.run(300)
+    assert res.status == "local_minimum"
+    lm = res.local_minimum
+    assert "held_by_balance" in lm and "infeasible" in lm
+    s = summarise(m, res, "aircraft_trap")
+    assert s["reach_shortfall_m"] > 0.05
+    assert s["reach_shortfall_m"] == pytest.approx(res.log[-1]["criteria"]["hand_distance"])
+    assert min(_com_polygon_distance(m.bb.model, q) for q in res.q) >= -1e-3
+
+
+def test_local_minimum_report_names_the_balance_rows():
+    rec = {"contributions": {}, "at_limits": []}
+    log = [
+        dict(rec, constraints={"balance_held": ["balance:edge2"], "conflicts": []}),
+        dict(
+            rec, constraints={"balance_held": ["balance:edge2", "balance:edge3"], "conflicts": []}
+        ),
+        dict(
+            rec,
+            constraints={"balance_held": [], "conflicts": [["balance:edge2", "contact:a|b"]]},
+        ),
+    ]
+    lm = local_minimum_report(log, 3)
+    assert lm["held_by_balance"] == {"balance:edge2": 2, "balance:edge3": 1}
+    assert lm["infeasible"] == [["balance:edge2", "contact:a|b"]]
+    assert "held_by_balance" not in local_minimum_report([rec], 1)  # no balance: no key
 
 
 # ------------------------------------------------------------------ bad input

@@ -464,7 +464,8 @@ class HeadOrientation(Agent):
     back to the head, up to its ergonomic range, and what remains makes the trunk step back
     from the target (−u on the floor, by the arc the remaining pitch spans at the target's
     distance).  Rotations normalised
-    by Δ_or, the step back by Δ_pos.
+    by Δ_or, the step back by Δ_pos.  ``trunk=False``: the base is left alone (no yaw hand-over,
+    no step back; a manikin standing where it is).
     """
 
     kind = "head_orientation"
@@ -479,9 +480,11 @@ class HeadOrientation(Agent):
         comfort: float = 0.8,
         relax: float = 0.3,
         frame: str = "eyes",
+        trunk: bool = True,
         **kw: Any,
     ) -> None:
         super().__init__(name, rate, **kw)
+        self.trunk = bool(trunk)
         self.relax = float(relax)
         self.target = target
         self.comfort = float(comfort)
@@ -520,7 +523,8 @@ class HeadOrientation(Agent):
             n = float(np.linalg.norm(u[:2]))
             if n > 1e-9:
                 base[:2] = -u[:2] / n * surplus * float(np.linalg.norm(u))
-        moves["base"] = base
+        if self.trunk:
+            moves["base"] = base
         return moves, {}, {"gaze_angle": ang}
 
 

@@ -68,8 +68,10 @@ class Realiser:
     ``var_joints``: variable name → velocity (= configuration, planar bases are Euclidean)
     indices of the joints it sets, component by component; ``hands``: frame name → callable
     ``bb -> world point`` (Position ports, e.g. the grasp points on a carried bottle).
-    Posture gains: ``K_lead`` on the mapped joints, ``K_hold`` on the others (held at the start
-    posture), damping ``B_c`` each; ``substeps`` control steps of ``dt`` per tick.
+    Posture gains: ``K_lead`` on the mapped joints (``hold``: variables not read back from the
+    realised joints, e.g. a base whose feet stand), ``K_hold`` on the others (held at the start
+    posture), damping ``B_c`` each; ``substeps`` control steps of ``dt`` per tick; ``balance``: a
+    :class:`~manikin.constraints.balance.Balance` row provider added to the constraint stage.
     """
 
     def __init__(
@@ -89,6 +91,8 @@ class Realiser:
         contacts: bool = True,
         activation_distance: float = 0.01,
         self_collision: bool = False,
+        balance: Any = None,
+        hold: Sequence[str] = (),
     ) -> None:
         from manikin.constraints.stage import ConstraintStage, Contacts, JointLimits
         from manikin.control.step import ControlStep
@@ -117,8 +121,14 @@ class Realiser:
             )
             if contacts
             else None,
+            extra=[balance] if balance is not None else [],
             on_infeasible="warn",
         )
+        self.balance = balance
+        self.hold = tuple(hold)
+        #: With ``balance``: per tick, the balance rows that held (λ > 0), their largest force,
+        #: the Farkas conflicts of an infeasible step and the CoM's margin (see :meth:`realise`).
+        self.last_constraints: dict[str, Any] | None = None
         self.stage = stage
         self.step = ControlStep(
             model, [self.posture, *self.hand_ports.values()], dt=dt, constraints=stage
@@ -158,19 +168,35 @@ class Realiser:
             self._hand_targets[f][:] = fn(bb)
         q = bb.q
         md = math.inf
+        held: dict[str, float] = {}
+        conflicts: list[list[str]] = []
         for _ in range(self.substeps):
             q, _v = self.step.step(q, self.t)
             self.t += self.dt
             sol = self.step.solution
             if sol is not None and getattr(sol, "min_distance", None) is not None:
                 md = min(md, float(sol.min_distance))
+            if self.balance is not None and sol is not None:
+                for n, lam in zip(sol.names, sol.lam, strict=True):
+                    if n.startswith("balance:") and lam > 1e-9:
+                        held[n] = max(held.get(n, 0.0), float(lam))
+                conflicts += [list(g) for g in sol.conflicts]
         self.last_min_distance = md
+        if self.balance is not None:
+            self.last_constraints = {
+                "balance_held": sorted(held),
+                "balance_force": max(held.values(), default=0.0),
+                "conflicts": conflicts,
+                "com_margin": float(self.balance.com_margin(q)),
+            }
         return q
 
     def read_back(self, bb: Blackboard) -> None:
-        """Blackboard variables ← realised joints."""
+        """Blackboard variables ← realised joints (except the ``hold`` variables: they keep the
+        agents' value, so a port cannot drag them along, e.g. a base whose feet stand)."""
         for var, idx in self.var_joints.items():
-            bb.variables[var] = np.array(bb.q[idx], dtype=float)
+            if var not in self.hold:
+                bb.variables[var] = np.array(bb.q[idx], dtype=float)
 
 
 @dataclass
@@ -213,6 +239,9 @@ def local_minimum_report(log: Sequence[dict[str, Any]], window: int) -> dict[str
     larger of the two.  Agents whose contributions sum to nearly zero on their own (|s_i| <
     1e-9) are listed as quiet, and the joints whose requested value the master clipped at a
     joint limit during the window (a limit can stop an agent as surely as another agent).
+    With a :class:`~manikin.constraints.balance.Balance` in the control step, also the balance
+    rows that held (λ > 0) during the window, with their tick counts (``held_by_balance``: the
+    plan would require leaving balance), and the Farkas conflicts of infeasible steps.
     """
     tail = list(log)[-window:]
     sums: dict[str, dict[str, np.ndarray]] = {}
@@ -246,16 +275,37 @@ def local_minimum_report(log: Sequence[dict[str, Any]], window: int) -> dict[str
                         }
                     )
     cancel.sort(key=lambda c: c["cosine"])
-    limits: dict[str, int] = {}
-    for rec in tail:
-        for j in rec.get("at_limits", []):
-            limits[j] = limits.get(j, 0) + 1
-    return {
+    out = {
         "window": len(tail),
         "cancelling": cancel,
         "quiet": sorted(quiet),
-        "at_joint_limits": sorted(limits),
     }
+    out.update(_held_report(tail))
+    return out
+
+
+def _held_report(tail: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """What held the motion back over ``tail``: the joints clipped at a limit; with a balance
+    provider, the balance rows that held (tick counts) and the Farkas conflicts."""
+    limits: dict[str, int] = {}
+    balance: dict[str, int] = {}
+    conflicts: list[list[str]] = []
+    for rec in tail:
+        for j in rec.get("at_limits", []):
+            limits[j] = limits.get(j, 0) + 1
+        cons = rec.get("constraints") or {}
+        for n in cons.get("balance_held", []):
+            balance[n] = balance.get(n, 0) + 1
+        for g in cons.get("conflicts", []):
+            if g not in conflicts:
+                conflicts.append(g)
+    out: dict[str, Any] = {"at_joint_limits": sorted(limits)}
+    if any("constraints" in rec for rec in tail):
+        # the balance rows that held the motion back (and on how many ticks of the window),
+        # and the constraint sets that could not hold together (Farkas certificates)
+        out["held_by_balance"] = dict(sorted(balance.items()))
+        out["infeasible"] = conflicts
+    return out
 
 
 class Master:
@@ -482,6 +532,8 @@ class Master:
             "state": bb.snapshot(),
             "criteria": crit,
         }
+        if self.realiser.last_constraints is not None:
+            rec["constraints"] = self.realiser.last_constraints
         self.log.append(rec)
         bb.tick = k + 1
         return rec

@@ -63,45 +63,51 @@ def apply_agents_spec(master: Master, spec: dict[str, Any]) -> None:
             f"agents file: unknown keys {sorted(bad)}; allowed: {sorted(_SPEC_KEYS - {'_base'})}."
         )
     for name, over in dict(spec.get("agents", {})).items():
-        a = master.agent(name)
-        for k, v in dict(over).items():
-            if k == "rate":
-                master._apply(Change("rate", master._checked("rate", v, name), name))
-            elif k == "state":
-                master._apply(Change("state", master._checked("state", v, name), name))
-            elif k == "gain":
-                a.gain = float(v)
-            else:
-                raise PlanningError(
-                    f"agents file: agent {name!r}: unknown setting {k!r}; use rate, state, gain."
-                )
+        _override_agent(master, name, dict(over))
     for i, rec in enumerate(spec.get("add", [])):
-        rec = dict(rec)
-        kind = rec.pop("kind", None)
-        if kind not in AGENT_KINDS:
-            raise UnknownAgentError(
-                f"agents file, add #{i + 1}: unknown agent kind {kind!r}; known kinds: "
-                f"{sorted(AGENT_KINDS)}."
-            )
-        if "file" in rec:
-            f = Path(rec.pop("file"))
-            if not f.is_absolute():
-                f = Path(spec.get("_base", ".")) / f
-            rec["stream"] = read_operator_file(f)
-        try:
-            agent = AGENT_KINDS[kind](**rec)
-        except TypeError as exc:
-            raise PlanningError(f"agents file, add #{i + 1} ({kind}): {exc}.") from exc
-        if agent.name in [a.name for a in master.agents]:
-            raise PlanningError(f"agents file, add #{i + 1}: agent name {agent.name!r} is taken.")
-        master.agents.append(agent)
-    if "delta_pos" in spec:
-        master._apply(Change("delta_pos", master._checked("delta_pos", spec["delta_pos"])))
-    if "delta_or" in spec:
-        master._apply(Change("delta_or", master._checked("delta_or", spec["delta_or"])))
+        _add_agent(master, i, dict(rec), spec.get("_base", "."))
+    for op in ("delta_pos", "delta_or"):
+        if op in spec:
+            master._apply(Change(op, master._checked(op, spec[op])))
     for rec in spec.get("changes", []):
         c = Change(str(rec.get("op")), rec.get("value"), rec.get("agent"), rec.get("tick"))
         master.add_scheduled(c)
+
+
+def _override_agent(master: Master, name: str, over: dict[str, Any]) -> None:
+    """An agents-file entry ``[agents.NAME]``: rate, state (applied now), gain."""
+    a = master.agent(name)
+    for k, v in over.items():
+        if k in ("rate", "state"):
+            master._apply(Change(k, master._checked(k, v, name), name))
+        elif k == "gain":
+            a.gain = float(v)
+        else:
+            raise PlanningError(
+                f"agents file: agent {name!r}: unknown setting {k!r}; use rate, state, gain."
+            )
+
+
+def _add_agent(master: Master, i: int, rec: dict[str, Any], base: str) -> None:
+    """An agents-file entry ``[[add]]`` (number i + 1): a new agent of ``kind``."""
+    kind = rec.pop("kind", None)
+    if kind not in AGENT_KINDS:
+        raise UnknownAgentError(
+            f"agents file, add #{i + 1}: unknown agent kind {kind!r}; known kinds: "
+            f"{sorted(AGENT_KINDS)}."
+        )
+    if "file" in rec:
+        f = Path(rec.pop("file"))
+        if not f.is_absolute():
+            f = Path(base) / f
+        rec["stream"] = read_operator_file(f)
+    try:
+        agent = AGENT_KINDS[kind](**rec)
+    except TypeError as exc:
+        raise PlanningError(f"agents file, add #{i + 1} ({kind}): {exc}.") from exc
+    if agent.name in [a.name for a in master.agents]:
+        raise PlanningError(f"agents file, add #{i + 1}: agent name {agent.name!r} is taken.")
+    master.agents.append(agent)
 
 
 def _check_out(out: Path | None, html: Path | None, overwrite: bool) -> None:
@@ -165,6 +171,18 @@ def summarise(master: Master, res: RunResult, name: str) -> dict[str, Any]:
     if "object_distance" in final:
         P = np.array([r["state"]["object"][:3] for r in res.log])
         out["object_path_length_m"] = float(np.sum(np.linalg.norm(np.diff(P, axis=0), axis=1)))
+    if "hand_distance" in final:
+        out["reach_shortfall_m"] = final["hand_distance"]  # distance left to the hand target
+    cons = [r["constraints"] for r in res.log if "constraints" in r]
+    if cons:
+        out["balance"] = {
+            # how far the CoM projection stayed inside the support polygon (m, < 0 outside)
+            "min_com_margin_m": min(c["com_margin"] for c in cons),
+            "margin_m": float(master.realiser.balance.margin),
+            "ticks_held_by_balance": sum(1 for c in cons if c["balance_held"]),
+            "max_balance_force": max(c["balance_force"] for c in cons),
+            "infeasible_ticks": sum(1 for c in cons if c["conflicts"]),
+        }
     ch = CollisionChecker(bb.model, bb.scene, self_collision=False)
     d = ch.distances(bb.q, all_pairs=True)
     out["min_clearance_m"] = d.min()

@@ -44,6 +44,7 @@ from manikin.planning.blackboard import VARIABLE_KINDS, Blackboard
 from manikin.planning.criteria import Shape, ShapeSet, min_distance_between, obstacle_shapes
 from manikin.planning.errors import (
     MissingMarkerError,
+    PlanningError,
     TargetOutsideSceneError,
     UnknownScenarioError,
 )
@@ -164,6 +165,36 @@ def random_start(scenario: str, seed: int) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------ aircraft
+#: A reaching hand succeeds within this distance of its target [m].
+REACH_TOL = 0.02
+
+
+def _reach_and_balance(
+    model: Any, reach: str | None, target: np.ndarray, balance: bool, margin: float
+) -> tuple[dict | None, Any, Any]:
+    """The hand port of a reach (``reach``: a hand frame, pulled to ``target`` by a Position
+    port), the :class:`~manikin.constraints.balance.Balance` row provider of the control step
+    (``balance``; support: the sole corners of both feet, which stand with the trunk, shrunk
+    by ``margin`` [m]), and a Balance used to measure the CoM margin (with or without the
+    rows)."""
+    if reach is not None:
+        try:
+            model.frame_id(reach)
+        except Exception as exc:
+            raise PlanningError(
+                f"reach frame {reach!r} is not a frame of {model.name!r}; give a hand frame "
+                "such as 'right_palm'."
+            ) from exc
+    hands = {reach: (lambda bb: target)} if reach is not None else None
+    if not balance and reach is None:
+        return hands, None, None
+    from manikin.constraints.balance import Balance
+
+    bal = Balance(model, support="feet", margin=margin) if balance else None
+    com = bal if bal is not None else Balance(model, support="feet", margin=margin)
+    return hands, bal, com
+
+
 def _aircraft(
     scene: Any,
     model: Any,
@@ -174,8 +205,15 @@ def _aircraft(
     delta_pos: float = 0.01,
     delta_or: float = 0.03,
     stall_ticks: int = 80,
+    reach: str | None = None,
+    reach_target: np.ndarray | None = None,
+    balance: bool = False,
+    balance_margin: float = 0.02,
 ) -> Master:
     target = np.array(scene.marker("equipment").translation)
+    hand_target = target if reach_target is None else np.asarray(reach_target, float)
+    if reach is not None:
+        check_target_in_scene(scene, hand_target, "reach target")
     check_target_in_scene(scene, target, "gaze target 'equipment'")
     obstacles = obstacle_shapes(scene)
     q0 = model.neutral()
@@ -206,6 +244,11 @@ def _aircraft(
         Visibility("Visual", 1),
         HeadOrientation("Cone", 1),
     ]
+    if reach is not None:
+        # a reach with the feet on the floor: the manikin stands where it starts, looks at
+        # the hand's target, bends; the hand is pulled there by its port
+        bb.targets["gaze"] = hand_target
+        agents = [HeadOrientation("Cone", 1, trunk=False)]
     if operator:
         # the operator's intermediate target: a stand point beside the hatch, on the side the
         # manikin starts from (then the attraction agent brings the trunk there)
@@ -221,8 +264,18 @@ def _aircraft(
                 "Operator", 9, leading="base", waypoints=[p], target_key="place", tolerance=0.15
             ),
         ]
-    realiser = Realiser(model, scene, q0, {"base": ib, "head": ih, "bend": il})
-    refresh = _body_refresh(model, obstacles, ("eyes",))
+    hands, bal, com = _reach_and_balance(model, reach, hand_target, balance, balance_margin)
+    realiser = Realiser(
+        model,
+        scene,
+        q0,
+        {"base": ib, "head": ih, "bend": il},
+        hands=hands,
+        balance=bal,
+        # the feet stand on the floor: the hand cannot drag the base
+        hold=("base",) if reach is not None else (),
+    )
+    refresh = _body_refresh(model, obstacles, ("eyes", *(hands or {})))
     crit_set = ShapeSet(obstacles, margin=0.0)
     lim = bb.notes["head_limits"]
 
@@ -236,7 +289,14 @@ def _aircraft(
                 (a, b, t), (lim["alpha"], lim["beta"], lim["theta"]), strict=True
             )
         )
-        return {
+        extra = {}
+        if com is not None:
+            extra["com_margin"] = com.com_margin(bb.q)
+        if reach is not None:
+            extra["hand_distance"] = float(
+                np.linalg.norm(bb.frames[reach].translation - hand_target)
+            )
+        return extra | {
             "sight_length": cached_sight_length(bb, obstacles, eyes.translation, target),
             "gaze_angle": ang,
             "cone_angle": bb.cone_angle,
@@ -253,10 +313,16 @@ def _aircraft(
             and c["gaze_angle"] <= c["cone_angle"]
             and c["head_in_range"] == 1.0
             and c["min_distance"] >= -PENETRATION_TOL
+            and c.get("hand_distance", 0.0) <= REACH_TOL
         )
 
     def cost(bb: Blackboard, c: dict[str, float]) -> float:
-        return c["sight_length"] + c["gaze_angle"] + max(0.0, -c["min_distance"])
+        return (
+            c["sight_length"]
+            + c["gaze_angle"]
+            + max(0.0, -c["min_distance"])
+            + c.get("hand_distance", 0.0)
+        )
 
     return Master(
         bb,
