@@ -70,6 +70,12 @@ def _newton_step(c: float, g: np.ndarray) -> np.ndarray:
     return -c * g / n2
 
 
+def _split_newton_step(c: float, g: np.ndarray, k: int) -> np.ndarray:
+    """The Newton step of :func:`_newton_step` taken separately on the translations g[:k] and
+    the rotations g[k:] (each block then normalised by its own Δ)."""
+    return np.concatenate([_newton_step(c, g[:k]), _newton_step(c, g[k:])])
+
+
 class Agent:
     """Base class: name, rate λ, state, the variables acted on; :meth:`propose` is the skill.
 
@@ -321,8 +327,7 @@ class Repulsion(Agent):
                 3,
                 self.steps,
             )
-        step = np.concatenate([_newton_step(c0, g[:2]), _newton_step(c0, g[2:])])
-        return {"base": step}, {}, {"collision": c0}
+        return {"base": _split_newton_step(c0, g, 2)}, {}, {"collision": c0}
 
 
 class ObjectRepulsion(Agent):
@@ -372,8 +377,7 @@ class ObjectRepulsion(Agent):
                 pairs,
             )
 
-        g = fd_gradient(f, 6, self.steps)
-        step = np.concatenate([_newton_step(c0, g[:3]), _newton_step(c0, g[3:])])
+        step = _split_newton_step(c0, fd_gradient(f, 6, self.steps), 3)
         return {"object": step}, {}, {"object_collision": c0}
 
 
@@ -610,9 +614,7 @@ class Visibility(Agent):
                 obst, Sd, T, self.clearance
             )
 
-        g = fd_gradient(f, 3, self.steps)
-        step = np.concatenate([_newton_step(L, g[:2]), _newton_step(L, g[2:])])
-        return {"base": step}, writes, info
+        return {"base": _split_newton_step(L, fd_gradient(f, 3, self.steps), 2)}, writes, info
 
 
 def cached_vision_errors(bb: Blackboard, eyes: pin.SE3, target: Any) -> tuple:

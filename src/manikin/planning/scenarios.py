@@ -120,6 +120,47 @@ def _qi(model: Any, joint: str) -> int:
     return int(model.model.idx_qs[model.joint_id(joint)])
 
 
+def _manikin_blackboard(
+    scene: Any,
+    model: Any,
+    start: np.ndarray | None,
+    targets: dict[str, Any],
+    delta_pos: float,
+    delta_or: float,
+    *,
+    carried: bool = False,
+) -> tuple[Blackboard, np.ndarray, tuple[list[int], list[int], list[int]]]:
+    """The manikin's blackboard (aircraft and cockpit traps): the start q0 (neutral, the base
+    at ``start`` = (x_m, y_m, θ_m) if given), the variables base, head (α_b, β_b, θ_b) and bend
+    (lumbar flexion), plus the carried object's pose kind with ``carried``; the head and bend
+    ranges in its notes.  Returns (bb, q0, (base, head, bend) configuration indices)."""
+    q0 = model.neutral()
+    if start is not None:
+        q0[:3] = start
+    ib, ih, il = (
+        [0, 1, 2],
+        [_qi(model, j) for j in ("head_alpha", "head_beta", "head_theta")],
+        [_qi(model, "lumbar_flexion")],
+    )
+    variables = {"base": q0[ib], "head": q0[ih], "bend": q0[il]}
+    kinds = {k: VARIABLE_KINDS[k] for k in variables}
+    if carried:
+        kinds["object"] = VARIABLE_KINDS["object"]
+    bb = Blackboard(
+        scene,
+        model,
+        q0.copy(),
+        variables,
+        kinds,
+        targets=targets,
+        delta_pos=delta_pos,
+        delta_or=delta_or,
+    )
+    bb.notes["head_limits"] = _head_limits(model)
+    bb.notes["bend_limits"] = tuple(model.joint_ranges()["lumbar_flexion"])
+    return bb, q0, (ib, ih, il)
+
+
 def _body_refresh(model: Any, obstacles: list[Shape], frames: tuple[str, ...]):
     data = model.create_data()
     gdata = model.create_collision_data()
@@ -216,28 +257,9 @@ def _aircraft(
         check_target_in_scene(scene, hand_target, "reach target")
     check_target_in_scene(scene, target, "gaze target 'equipment'")
     obstacles = obstacle_shapes(scene)
-    q0 = model.neutral()
-    if start is not None:
-        q0[:3] = start
-    ib, ih, il = (
-        [0, 1, 2],
-        [_qi(model, j) for j in ("head_alpha", "head_beta", "head_theta")],
-        [_qi(model, "lumbar_flexion")],
+    bb, q0, (ib, ih, il) = _manikin_blackboard(
+        scene, model, start, {"gaze": target}, delta_pos, delta_or
     )
-    variables = {"base": q0[ib], "head": q0[ih], "bend": q0[il]}
-    kinds = {k: VARIABLE_KINDS[k] for k in variables}
-    bb = Blackboard(
-        scene,
-        model,
-        q0.copy(),
-        variables,
-        kinds,
-        targets={"gaze": target},
-        delta_pos=delta_pos,
-        delta_or=delta_or,
-    )
-    bb.notes["head_limits"] = _head_limits(model)
-    bb.notes["bend_limits"] = tuple(model.joint_ranges()["lumbar_flexion"])
     ignore = [("*foot*", "panel_*")]
     agents: list[Any] = [
         Repulsion("Repulsion", 1, criterion=criterion, ignore=ignore),
@@ -359,30 +381,16 @@ def _cockpit(
     check_target_in_scene(scene, goal.translation, "bottle goal 'bottle_goal'")
     bottle = scene.obstacle("oxygen_bottle")
     obstacles = obstacle_shapes(scene)
-    q0 = model.neutral()
-    if start is not None:
-        q0[:3] = start
-    ib, ih, il = (
-        [0, 1, 2],
-        [_qi(model, j) for j in ("head_alpha", "head_beta", "head_theta")],
-        [_qi(model, "lumbar_flexion")],
-    )
-    variables = {"base": q0[ib], "head": q0[ih], "bend": q0[il]}
-    kinds = {k: VARIABLE_KINDS[k] for k in variables}
-    kinds["object"] = VARIABLE_KINDS["object"]
-    bb = Blackboard(
+    bb, q0, (ib, ih, il) = _manikin_blackboard(
         scene,
         model,
-        q0.copy(),
-        variables,
-        kinds,
-        targets={"object_goal": goal, "gaze": goal.translation.copy()},
-        delta_pos=delta_pos,
-        delta_or=delta_or,
+        start,
+        {"object_goal": goal, "gaze": goal.translation.copy()},
+        delta_pos,
+        delta_or,
+        carried=True,
     )
     bb.object_pose = pin.SE3(start_M)
-    bb.notes["head_limits"] = _head_limits(model)
-    bb.notes["bend_limits"] = tuple(model.joint_ranges()["lumbar_flexion"])
     oshape = Shape(
         "oxygen_bottle",
         bottle.geometry(),
