@@ -98,10 +98,11 @@ def tick_times(seeds=(5, 6, 7)) -> dict:
     }
 
 
-def mas_run(name: str, seed: int, operator: bool, budget: float) -> dict:
+def mas_run(name: str, seed: int, operator: bool, budget: float, cpu_budget: bool = False) -> dict:
     m = build(name, seed=seed, operator=operator)
     c0 = time.process_time()
-    res = m.run(3000, time_budget=budget)
+    clock = time.process_time if cpu_budget else time.perf_counter
+    res = m.run(3000, time_budget=budget, clock=clock)
     cpu_s = time.process_time() - c0
     xy = res.q[:, :2]
     out = {
@@ -471,12 +472,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenarios", default=",".join(SCEN))
     ap.add_argument("--no-ompl", action="store_true")
     ap.add_argument("--no-tick", action="store_true")
+    ap.add_argument(
+        "--cpu-budget",
+        action="store_true",
+        help="the MAS runs' budget in process CPU time, not wall time (a loaded machine)",
+    )
     ap.add_argument("--out", default=None, help="write the JSON here too (rewritten as it goes)")
     args = ap.parse_args(argv)
     res: dict = {
         "machine": {"cpu": cpu(), "python": platform.python_version(), "load_avg": os.getloadavg()},
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "budget_s": args.budget,
+        "budget_clock": "process CPU" if args.cpu_budget else "wall",
         "starts": args.starts,
         "scenarios": {},
     }
@@ -494,7 +501,7 @@ def main(argv: list[str] | None = None) -> int:
         for op in (False, True):
             rows = []
             for seed in range(args.starts):
-                rows.append(mas_run(name, seed, op, args.budget))
+                rows.append(mas_run(name, seed, op, args.budget, args.cpu_budget))
                 sc[f"mas{'_operator' if op else ''}_runs"] = [
                     {k: v for k, v in r.items() if k != "q_final"} for r in rows
                 ]

@@ -540,14 +540,22 @@ class Master:
 
     # -- a run ----------------------------------------------------------------------------
     def run(
-        self, max_ticks: int = 2000, *, progress: bool = False, time_budget: float | None = None
+        self,
+        max_ticks: int = 2000,
+        *,
+        progress: bool = False,
+        time_budget: float | None = None,
+        clock: Callable[[], float] = time.perf_counter,
     ) -> RunResult:
         """Tick until success, a local minimum, ``max_ticks`` or ``time_budget`` seconds of
-        wall time (status ``"time_budget"``); returns a :class:`RunResult`.
+        ``clock`` (status ``"time_budget"``); returns a :class:`RunResult`.
 
-        ``progress``: a tqdm bar on stderr.
+        ``progress``: a tqdm bar on stderr; ``clock``: wall time by default,
+        ``time.process_time`` for a budget of process CPU time (on a loaded machine the wall
+        time measures the load as much as the run).  ``RunResult.wall_time_s`` is wall time.
         """
         t0 = time.perf_counter()
+        c0 = clock()
         qs = [self.bb.q.copy()]
         status = "max_ticks"
         lm = None
@@ -566,7 +574,7 @@ class Master:
                 if self.success_fn is not None and self.success_fn(self.bb, crit):
                     status = "success"
                     break
-                if time_budget is not None and time.perf_counter() - t0 > time_budget:
+                if time_budget is not None and clock() - c0 > time_budget:
                     status = "time_budget"
                     break
                 if self.cost_fn is not None:
