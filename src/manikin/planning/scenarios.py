@@ -294,7 +294,8 @@ def _aircraft(
         {"base": ib, "head": ih, "bend": il},
         hands=hands,
         balance=bal,
-        # the feet stand on the floor: the hand cannot drag the base
+        # the feet stand on the floor: the base's target is not read back, so the hand port
+        # displaces the base only as far as its posture spring gives (it cannot drag it along)
         hold=("base",) if reach is not None else (),
     )
     refresh = _body_refresh(model, obstacles, ("eyes", *(hands or {})))
