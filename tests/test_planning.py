@@ -28,7 +28,15 @@ from manikin.planning import (
 )
 from manikin.planning.agents import check_rate, vision_errors
 from manikin.planning.blackboard import VARIABLE_KINDS
-from manikin.planning.criteria import Shape, ShapeSet, fd_gradient, planar_displace
+from manikin.planning.criteria import (
+    Shape,
+    ShapeSet,
+    fd_gradient,
+    halfspaces,
+    intersection_volume_area,
+    min_distance_between,
+    planar_displace,
+)
 from manikin.planning.criteria import segment_box_length as seg_len
 from manikin.planning.errors import (
     AgentRateError,
@@ -36,13 +44,14 @@ from manikin.planning.errors import (
     NormalisationError,
     OperatorFileError,
     OutputExistsError,
+    PlanningError,
     TargetOutsideSceneError,
     UnknownAgentError,
     UnknownScenarioError,
 )
 from manikin.planning.master import local_minimum_report
 from manikin.planning.operator_io import read_operator_file
-from manikin.planning.run import run_scenario
+from manikin.planning.run import run_scenario, summarise
 from manikin.planning.scenarios import check_target_in_scene
 from manikin.scene.description import load_scene, scene_from_dict
 
@@ -160,6 +169,80 @@ def test_depth_and_length_gradients_point_the_same_way(depth, tilt_deg):
     gd, gl = g
     assert gd[0] < 0 and gl[0] < 0
     assert gd @ gl / (np.linalg.norm(gd) * np.linalg.norm(gl)) > 0.9
+
+
+def test_volume_and_surface_of_box_box_overlaps_are_analytic():
+    # axis-aligned: overlap box 0.1 x 0.2 x 0.3 → V = 0.006, S = 2(0.02 + 0.03 + 0.06)
+    a = _box("a", [0.4, 0.4, 0.4], [0.0, 0.0, 0.0])
+    b = _box("b", [0.4, 0.2, 0.3], [0.3, 0.1, 0.05])
+    va, sa = intersection_volume_area(halfspaces(a, a.placement), halfspaces(b, b.placement))
+    assert math.isclose(va, 0.1 * 0.2 * 0.3, rel_tol=1e-9)
+    assert math.isclose(sa, 2 * (0.1 * 0.2 + 0.1 * 0.3 + 0.2 * 0.3), rel_tol=1e-9)
+    assert ShapeSet([a], criterion="volume").value([b]) == pytest.approx(0.006, rel=1e-9)
+    # a unit cube and the same cube turned 45° about z: a regular octagon prism of inradius
+    # 0.5, area 8 (0.5)² tan(π/8) = 2 tan(π/8), height 1
+    c = _box("c", [1.0, 1.0, 1.0], [0.0, 0.0, 0.0])
+    t = _box("t", [1.0, 1.0, 1.0], [0.0, 0.0, 0.0])
+    t.placement = pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, math.pi / 4), np.zeros(3))
+    v, ar = intersection_volume_area(halfspaces(c, c.placement), halfspaces(t, t.placement))
+    oct_area, oct_side = 2 * math.tan(math.pi / 8), math.tan(math.pi / 8)  # side = 2·0.5·tan
+    assert math.isclose(v, oct_area, rel_tol=1e-9)
+    assert math.isclose(ar, 2 * oct_area + 8 * oct_side * 1.0, rel_tol=1e-9)
+    # apart: nothing; touching faces (no interior): nothing
+    far = _box("f", [0.4, 0.4, 0.4], [1.0, 0.0, 0.0])
+    touch = _box("g", [0.4, 0.4, 0.4], [0.4, 0.0, 0.0])
+    for o in (far, touch):
+        assert intersection_volume_area(halfspaces(a, a.placement), halfspaces(o, o.placement)) == (
+            0.0,
+            0.0,
+        )
+
+
+def test_volume_of_a_capsule_inside_a_box_is_the_capsule_volume():
+    # wholly inside: V = π r² L + 4/3 π r³, less the inscribed polytope's deficit (≈ 3 % at 16
+    # sides, → 0 with more); half out through the face x = 0.5 (axis along x, centre on the
+    # face): half of it
+    r, L = 0.05, 0.3
+    box = _box("w", [1.0, 1.0, 1.0], [0.0, 0.0, 0.0])
+    inside = _capsule("c", r, L, pin.SE3(np.eye(3), np.array([0.1, 0.0, 0.0])))
+    V = math.pi * r**2 * L + 4.0 / 3.0 * math.pi * r**3
+    v = ShapeSet([box], criterion="volume").value([inside])
+    assert 0.96 * V <= v <= V
+    hb = halfspaces(box, box.placement)
+    v64 = intersection_volume_area(halfspaces(inside, inside.placement, n=64), hb)[0]
+    assert 0.995 * V <= v64 <= V
+    Ry = pin.rpy.rpyToMatrix(0.0, math.pi / 2, 0.0)
+    half = _capsule("h", r, L, pin.SE3(Ry, np.array([0.5, 0.0, 0.0])))
+    assert math.isclose(ShapeSet([box], criterion="volume").value([half]), v / 2, rel_tol=1e-6)
+
+
+@pytest.mark.parametrize("criterion", ["volume", "surface"])
+def test_volume_and_surface_gradients_point_like_the_depth_gradient(criterion):
+    # a capsule crossing the face x = 0.2 of a box, tilted 30° from the face normal
+    box = _box("b", [0.4, 0.4, 0.4], [0.0, 0.0, 0.0])
+    R = pin.rpy.rpyToMatrix(0.0, math.pi / 2 - math.radians(30.0), 0.0)
+    cap = _capsule("c", 0.03, 0.2, pin.SE3(R, np.array([0.2, 0.0, 0.0])))
+    g = []
+    for ss in (
+        ShapeSet([box], criterion="depth", margin=0.0),
+        ShapeSet([box], criterion=criterion),
+    ):
+        assert ss.value([cap]) > 0
+        g.append(
+            fd_gradient(
+                lambda d, ss=ss: ss.value([cap], lambda M: planar_displace(M, np.zeros(3), *d)),
+                3,
+                np.full(3, 1e-4),
+            )[:2]
+        )
+    gd, gv = g
+    assert gd[0] < 0 and gv[0] < 0
+    assert gd @ gv / (np.linalg.norm(gd) * np.linalg.norm(gv)) > 0.9
+    # and the repulsion agent with this criterion pushes the capsule out (+x)
+    bb = _bb(delta_pos=0.01, delta_or=0.02)
+    bb.notes.update(obstacles=[box], body=[cap])
+    d = Repulsion(criterion=criterion).act(bb).moves["base"]
+    assert d[0] > 0 and math.isclose(np.linalg.norm(d[:2]), 0.01)
 
 
 def test_depth_gradient_against_a_box_is_the_face_normal():
@@ -318,6 +401,32 @@ def test_live_rate_and_state_changes_are_applied_at_the_next_tick_and_logged():
     }
 
 
+def test_registered_change_is_validated_applied_and_logged():
+    m = build("aircraft_trap", seed=4)
+    seen = []
+
+    def validate(c):
+        if not isinstance(c.value, (int, float)) or c.value < 0:
+            raise PlanningError(f"gain {c.value!r} must be a number >= 0.")
+        c.value = float(c.value)
+
+    m.register_change("gain", validate=validate, apply=lambda c: seen.append((m.bb.tick, c.value)))
+    assert m.change_ops[-1] == "gain"
+    with pytest.raises(PlanningError, match="gain"):
+        m.submit(Change("gain", -1))
+    m.tick()
+    m.submit(Change("gain", 2))
+    rec = m.tick()
+    assert seen == [(1, 2.0)]  # applied once, at the next tick, with the normalised value
+    assert rec["changes"] == [
+        {"op": "gain", "agent": None, "value": 2.0, "tick": None, "applied_at": 1}
+    ]
+    with pytest.raises(PlanningError, match="already defined"):
+        m.register_change("rate", validate=validate, apply=validate)
+    with pytest.raises(PlanningError, match="'gain'"):
+        m.submit(Change("gian", 1))  # the unknown-op message lists the registered op
+
+
 def test_same_seed_and_script_give_bit_identical_logs():
     logs = []
     for _ in range(2):
@@ -387,6 +496,87 @@ def test_cockpit_trap_carries_the_bottle_to_its_goal():
     assert np.linalg.norm(M.translation - goal.translation) <= 0.02
     # the bottle never penetrated the bulkhead by more than 1 mm on the way
     assert min(r["criteria"]["object_min_distance"] for r in res.log) >= -1e-3
+    # at the goal the bottle is not inside the manikin's body (hands and forearms excepted)
+    assert res.log[-1]["criteria"]["bottle_body_min_distance"] >= -1e-3
+
+
+def test_min_distance_between_two_moving_sets_against_coal_and_analytic():
+    # two spheres of radius 0.1, centres 0.15 apart: φ = −0.05; the ignored pair is skipped
+    a = Shape("bottle", coal.Sphere(0.1), pin.SE3(np.eye(3), np.zeros(3)), kind="sphere", bound=0.1)
+    b = Shape("pelvis", coal.Sphere(0.1), pin.SE3(np.eye(3), np.array([0.15, 0, 0])), bound=0.1)
+    h = Shape("left_hand", coal.Sphere(0.1), pin.SE3(np.eye(3), np.array([0.0, 0.1, 0])), bound=0.1)
+    assert math.isclose(min_distance_between([a], [b, h], ignore=[("bottle", "*hand*")]), -0.05)
+    assert math.isclose(min_distance_between([a], [b, h]), -0.1)
+    b.placement = pin.SE3(np.eye(3), np.array([1.0, 0, 0]))  # far: beyond the broad phase
+    assert min_distance_between([a], [b], reach=0.05) == math.inf
+
+
+# ------------------------------------------------------------------ balance in a planner run
+def _com_polygon_distance(m, q: np.ndarray) -> float:
+    """Signed distance [m] of the CoM's floor projection to the support polygon's edges,
+    recomputed here: pinocchio's CoM and cross products on the counter-clockwise hull."""
+    from manikin.constraints.balance import Balance
+
+    c = pin.centerOfMass(m.model, m.model.createData(), q)[:2]
+    V = Balance(m, support="feet", margin=0.0).support_polygon(q)
+    E = np.roll(V, -1, axis=0) - V
+    d = (E[:, 0] * (c[1] - V[:, 1]) - E[:, 1] * (c[0] - V[:, 0])) / np.linalg.norm(E, axis=1)
+    return float(d.min())
+
+
+def test_aircraft_trap_with_balance_keeps_the_com_over_the_feet():
+    m = build("aircraft_trap", balance=True)
+    res = m.run(400)
+    assert res.status == "success", res.local_minimum
+    assert all("constraints" in r for r in res.log)
+    model = m.bb.model
+    d = [_com_polygon_distance(model, q) for q in res.q]
+    assert min(d) >= -1e-3
+    # the logged margin is the same quantity (to the unshrunk polygon)
+    logged = [r["constraints"]["com_margin"] for r in res.log]
+    assert np.allclose(logged, d[1:], atol=1e-9)
+    s = summarise(m, res, "aircraft_trap")
+    assert s["balance"]["min_com_margin_m"] == pytest.approx(min(d[1:]), abs=1e-9)
+    assert s["balance"]["margin_m"] == 0.02
+
+
+def test_reach_with_the_feet_on_the_floor_reports_the_shortfall():
+    # a hand target 0.8 m ahead, below the floor in the hatch: the standing manikin (base held)
+    # cannot reach it; the run ends in a local minimum that says what held it (the lumbar at
+    # its limit; the balance rows, if any) and the summary gives the distance left
+    m = build(
+        "aircraft_trap",
+        reach="right_palm",
+        reach_target=np.array([0.80, -0.15, -0.15]),
+        balance=True,
+        stall_ticks=30,
+    )
+    res = m.run(300)
+    assert res.status == "local_minimum"
+    lm = res.local_minimum
+    assert "held_by_balance" in lm and "infeasible" in lm
+    s = summarise(m, res, "aircraft_trap")
+    assert s["reach_shortfall_m"] > 0.05
+    assert s["reach_shortfall_m"] == pytest.approx(res.log[-1]["criteria"]["hand_distance"])
+    assert min(_com_polygon_distance(m.bb.model, q) for q in res.q) >= -1e-3
+
+
+def test_local_minimum_report_names_the_balance_rows():
+    rec = {"contributions": {}, "at_limits": []}
+    log = [
+        dict(rec, constraints={"balance_held": ["balance:edge2"], "conflicts": []}),
+        dict(
+            rec, constraints={"balance_held": ["balance:edge2", "balance:edge3"], "conflicts": []}
+        ),
+        dict(
+            rec,
+            constraints={"balance_held": [], "conflicts": [["balance:edge2", "contact:a|b"]]},
+        ),
+    ]
+    lm = local_minimum_report(log, 3)
+    assert lm["held_by_balance"] == {"balance:edge2": 2, "balance:edge3": 1}
+    assert lm["infeasible"] == [["balance:edge2", "contact:a|b"]]
+    assert "held_by_balance" not in local_minimum_report([rec], 1)  # no balance: no key
 
 
 # ------------------------------------------------------------------ bad input

@@ -70,6 +70,12 @@ def _newton_step(c: float, g: np.ndarray) -> np.ndarray:
     return -c * g / n2
 
 
+def _split_newton_step(c: float, g: np.ndarray, k: int) -> np.ndarray:
+    """The Newton step of :func:`_newton_step` taken separately on the translations g[:k] and
+    the rotations g[k:] (each block then normalised by its own Δ)."""
+    return np.concatenate([_newton_step(c, g[:k]), _newton_step(c, g[k:])])
+
+
 class Agent:
     """Base class: name, rate λ, state, the variables acted on; :meth:`propose` is the skill.
 
@@ -307,9 +313,10 @@ class Repulsion(Agent):
             return ss.value(moving, lambda M: planar_displace(M, pivot, d[0], d[1], d[2]), pairs)
 
         g = fd_gradient(f, 3, self.steps)
-        if self.criterion == "length" and float(g @ g) < 1e-12:
-            # the intersection length is flat here (e.g. a capsule parallel to a face): take
-            # the direction from the depth criterion, the length's value as the size
+        if self.criterion != "depth" and float(g @ g) < 1e-12:
+            # the intersection length (volume, surface) is flat here (e.g. a capsule parallel
+            # to a face, or wholly inside): take the direction from the depth criterion, the
+            # criterion's value as the size
             if self._depth is None:
                 self._depth = ShapeSet(
                     bb.notes["obstacles"], criterion="depth", margin=self.margin, ignore=self.ignore
@@ -320,8 +327,7 @@ class Repulsion(Agent):
                 3,
                 self.steps,
             )
-        step = np.concatenate([_newton_step(c0, g[:2]), _newton_step(c0, g[2:])])
-        return {"base": step}, {}, {"collision": c0}
+        return {"base": _split_newton_step(c0, g, 2)}, {}, {"collision": c0}
 
 
 class ObjectRepulsion(Agent):
@@ -371,8 +377,7 @@ class ObjectRepulsion(Agent):
                 pairs,
             )
 
-        g = fd_gradient(f, 6, self.steps)
-        step = np.concatenate([_newton_step(c0, g[:3]), _newton_step(c0, g[3:])])
+        step = _split_newton_step(c0, fd_gradient(f, 6, self.steps), 3)
         return {"object": step}, {}, {"object_collision": c0}
 
 
@@ -463,7 +468,8 @@ class HeadOrientation(Agent):
     back to the head, up to its ergonomic range, and what remains makes the trunk step back
     from the target (−u on the floor, by the arc the remaining pitch spans at the target's
     distance).  Rotations normalised
-    by Δ_or, the step back by Δ_pos.
+    by Δ_or, the step back by Δ_pos.  ``trunk=False``: the base is left alone (no yaw hand-over,
+    no step back; a manikin standing where it is).
     """
 
     kind = "head_orientation"
@@ -478,9 +484,11 @@ class HeadOrientation(Agent):
         comfort: float = 0.8,
         relax: float = 0.3,
         frame: str = "eyes",
+        trunk: bool = True,
         **kw: Any,
     ) -> None:
         super().__init__(name, rate, **kw)
+        self.trunk = bool(trunk)
         self.relax = float(relax)
         self.target = target
         self.comfort = float(comfort)
@@ -488,7 +496,7 @@ class HeadOrientation(Agent):
 
     def propose(self, bb: Blackboard):
         eyes = bb.frames[self.frame]
-        e_a, e_t, ang = vision_errors(eyes, bb.targets[self.target])
+        e_a, e_t, ang = cached_vision_errors(bb, eyes, bb.targets[self.target])
         a, b, t = bb.variables["head"]
         (alo, ahi), (tlo, thi) = bb.notes["head_limits"]["alpha"], bb.notes["head_limits"]["theta"]
         k = self.comfort
@@ -519,7 +527,8 @@ class HeadOrientation(Agent):
             n = float(np.linalg.norm(u[:2]))
             if n > 1e-9:
                 base[:2] = -u[:2] / n * surplus * float(np.linalg.norm(u))
-        moves["base"] = base
+        if self.trunk:
+            moves["base"] = base
         return moves, {}, {"gaze_angle": ang}
 
 
@@ -563,15 +572,15 @@ class Visibility(Agent):
         self.steps = np.array([h_pos, h_pos, h_or])
 
     def sight_length(self, bb: Blackboard, S: np.ndarray) -> float:
-        return sight_length(
-            bb.notes["obstacles"], S, np.asarray(bb.targets[self.target], float), self.clearance
+        return cached_sight_length(
+            bb, bb.notes["obstacles"], S, np.asarray(bb.targets[self.target], float), self.clearance
         )
 
     def propose(self, bb: Blackboard):
         eyes = bb.frames[self.frame]
         S = eyes.translation
         T = np.asarray(bb.targets[self.target], float)
-        _, _, ang = vision_errors(eyes, T)
+        _, _, ang = cached_vision_errors(bb, eyes, T)
         eps = bb.cone_angle
         eps = (
             min(bb.cone_max, eps + self.cone_step)
@@ -605,9 +614,23 @@ class Visibility(Agent):
                 obst, Sd, T, self.clearance
             )
 
-        g = fd_gradient(f, 3, self.steps)
-        step = np.concatenate([_newton_step(L, g[:2]), _newton_step(L, g[2:])])
-        return {"base": step}, writes, info
+        return {"base": _split_newton_step(L, fd_gradient(f, 3, self.steps), 2)}, writes, info
+
+
+def cached_vision_errors(bb: Blackboard, eyes: pin.SE3, target: Any) -> tuple:
+    """:func:`vision_errors` through the blackboard's per-state cache (exact-input key)."""
+    T = np.asarray(target, float)
+    key = ("vision", eyes.homogeneous.tobytes(), T.tobytes())
+    return bb.cached(key, lambda: vision_errors(eyes, T))
+
+
+def cached_sight_length(
+    bb: Blackboard, obstacles: list, S: np.ndarray, T: np.ndarray, clearance: float = 0.01
+) -> float:
+    """:func:`sight_length` through the blackboard's per-state cache (exact-input key)."""
+    S, T = np.asarray(S, float), np.asarray(T, float)
+    key = ("sight", id(obstacles), S.tobytes(), T.tobytes(), float(clearance))
+    return bb.cached(key, lambda: sight_length(obstacles, S, T, clearance))
 
 
 def segment_boxes_length(a: np.ndarray, b: np.ndarray, boxes: list) -> np.ndarray:

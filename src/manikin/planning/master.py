@@ -42,7 +42,10 @@ from manikin.planning.blackboard import Blackboard, check_delta
 from manikin.planning.criteria import Shape
 from manikin.planning.errors import PlanningError, UnknownAgentError
 
-__all__ = ["Master", "Realiser", "Change", "RunResult", "local_minimum_report"]
+__all__ = ["Master", "Realiser", "Change", "RunResult", "local_minimum_report", "BUILTIN_OPS"]
+
+#: The master's own live operations (more can be added with :meth:`Master.register_change`).
+BUILTIN_OPS = ("rate", "state", "delta_pos", "delta_or")
 
 
 @dataclass
@@ -65,8 +68,10 @@ class Realiser:
     ``var_joints``: variable name → velocity (= configuration, planar bases are Euclidean)
     indices of the joints it sets, component by component; ``hands``: frame name → callable
     ``bb -> world point`` (Position ports, e.g. the grasp points on a carried bottle).
-    Posture gains: ``K_lead`` on the mapped joints, ``K_hold`` on the others (held at the start
-    posture), damping ``B_c`` each; ``substeps`` control steps of ``dt`` per tick.
+    Posture gains: ``K_lead`` on the mapped joints (``hold``: variables not read back from the
+    realised joints, e.g. a base whose feet stand), ``K_hold`` on the others (held at the start
+    posture), damping ``B_c`` each; ``substeps`` control steps of ``dt`` per tick; ``balance``: a
+    :class:`~manikin.constraints.balance.Balance` row provider added to the constraint stage.
     """
 
     def __init__(
@@ -86,6 +91,8 @@ class Realiser:
         contacts: bool = True,
         activation_distance: float = 0.01,
         self_collision: bool = False,
+        balance: Any = None,
+        hold: Sequence[str] = (),
     ) -> None:
         from manikin.constraints.stage import ConstraintStage, Contacts, JointLimits
         from manikin.control.step import ControlStep
@@ -114,8 +121,14 @@ class Realiser:
             )
             if contacts
             else None,
+            extra=[balance] if balance is not None else [],
             on_infeasible="warn",
         )
+        self.balance = balance
+        self.hold = tuple(hold)
+        #: With ``balance``: per tick, the balance rows that held (λ > 0), their largest force,
+        #: the Farkas conflicts of an infeasible step and the CoM's margin (see :meth:`realise`).
+        self.last_constraints: dict[str, Any] | None = None
         self.stage = stage
         self.step = ControlStep(
             model, [self.posture, *self.hand_ports.values()], dt=dt, constraints=stage
@@ -155,19 +168,35 @@ class Realiser:
             self._hand_targets[f][:] = fn(bb)
         q = bb.q
         md = math.inf
+        held: dict[str, float] = {}
+        conflicts: list[list[str]] = []
         for _ in range(self.substeps):
             q, _v = self.step.step(q, self.t)
             self.t += self.dt
             sol = self.step.solution
             if sol is not None and getattr(sol, "min_distance", None) is not None:
                 md = min(md, float(sol.min_distance))
+            if self.balance is not None and sol is not None:
+                for n, lam in zip(sol.names, sol.lam, strict=True):
+                    if n.startswith("balance:") and lam > 1e-9:
+                        held[n] = max(held.get(n, 0.0), float(lam))
+                conflicts += [list(g) for g in sol.conflicts]
         self.last_min_distance = md
+        if self.balance is not None:
+            self.last_constraints = {
+                "balance_held": sorted(held),
+                "balance_force": max(held.values(), default=0.0),
+                "conflicts": conflicts,
+                "com_margin": float(self.balance.com_margin(q)),
+            }
         return q
 
     def read_back(self, bb: Blackboard) -> None:
-        """Blackboard variables ← realised joints."""
+        """Blackboard variables ← realised joints (except the ``hold`` variables: they keep the
+        agents' value, so a port cannot drag them along, e.g. a base whose feet stand)."""
         for var, idx in self.var_joints.items():
-            bb.variables[var] = np.array(bb.q[idx], dtype=float)
+            if var not in self.hold:
+                bb.variables[var] = np.array(bb.q[idx], dtype=float)
 
 
 @dataclass
@@ -210,6 +239,9 @@ def local_minimum_report(log: Sequence[dict[str, Any]], window: int) -> dict[str
     larger of the two.  Agents whose contributions sum to nearly zero on their own (|s_i| <
     1e-9) are listed as quiet, and the joints whose requested value the master clipped at a
     joint limit during the window (a limit can stop an agent as surely as another agent).
+    With a :class:`~manikin.constraints.balance.Balance` in the control step, also the balance
+    rows that held (λ > 0) during the window, with their tick counts (``held_by_balance``: the
+    plan would require leaving balance), and the Farkas conflicts of infeasible steps.
     """
     tail = list(log)[-window:]
     sums: dict[str, dict[str, np.ndarray]] = {}
@@ -243,16 +275,37 @@ def local_minimum_report(log: Sequence[dict[str, Any]], window: int) -> dict[str
                         }
                     )
     cancel.sort(key=lambda c: c["cosine"])
-    limits: dict[str, int] = {}
-    for rec in tail:
-        for j in rec.get("at_limits", []):
-            limits[j] = limits.get(j, 0) + 1
-    return {
+    out = {
         "window": len(tail),
         "cancelling": cancel,
         "quiet": sorted(quiet),
-        "at_joint_limits": sorted(limits),
     }
+    out.update(_held_report(tail))
+    return out
+
+
+def _held_report(tail: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """What held the motion back over ``tail``: the joints clipped at a limit; with a balance
+    provider, the balance rows that held (tick counts) and the Farkas conflicts."""
+    limits: dict[str, int] = {}
+    balance: dict[str, int] = {}
+    conflicts: list[list[str]] = []
+    for rec in tail:
+        for j in rec.get("at_limits", []):
+            limits[j] = limits.get(j, 0) + 1
+        cons = rec.get("constraints") or {}
+        for n in cons.get("balance_held", []):
+            balance[n] = balance.get(n, 0) + 1
+        for g in cons.get("conflicts", []):
+            if g not in conflicts:
+                conflicts.append(g)
+    out: dict[str, Any] = {"at_joint_limits": sorted(limits)}
+    if any("constraints" in rec for rec in tail):
+        # the balance rows that held the motion back (and on how many ticks of the window),
+        # and the constraint sets that could not hold together (Farkas certificates)
+        out["held_by_balance"] = dict(sorted(balance.items()))
+        out["infeasible"] = conflicts
+    return out
 
 
 class Master:
@@ -298,6 +351,9 @@ class Master:
             self.add_scheduled(c)
         self._best = math.inf
         self._best_tick = 0
+        #: Registered extensions by name (e.g. ``"live"``: the live operations' state).
+        self.extensions: dict[str, Any] = {}
+        self._ops: dict[str, tuple[Callable[[Change], None], Callable[[Change], None]]] = {}
         if refresh is not None:
             refresh(bb)
 
@@ -311,8 +367,41 @@ class Master:
             f"no agent {name!r} in this run; its agents are {[a.name for a in self.agents]}."
         )
 
+    def register_change(
+        self,
+        op: str,
+        *,
+        validate: Callable[[Change], None],
+        apply: Callable[[Change], None],
+    ) -> None:
+        """Add a live operation ``op`` to the master's own (``rate``, ``state``, ``delta_pos``,
+        ``delta_or``): the public extension hook (the live page's ``operator`` and ``target``
+        use it, :func:`manikin.planning.live.make_live`).
+
+        ``validate(change)`` runs when the change is submitted or scheduled (raise a
+        :class:`~manikin.errors.ManikinError` to refuse it; it may normalise ``change.value``
+        in place, and the normalised value is what the log records); ``apply(change)`` runs at
+        the start of the tick that applies it, in queue order, under the master's lock.  The
+        log record of the change is the same as for the master's own operations.
+        """
+        if op in BUILTIN_OPS or op in self._ops:
+            raise PlanningError(
+                f"change operation {op!r} is already defined ({sorted((*BUILTIN_OPS, *self._ops))}"
+                "); register it once, under a new name."
+            )
+        if not (callable(validate) and callable(apply)):
+            raise PlanningError(f"change operation {op!r}: validate and apply must be callables.")
+        self._ops[str(op)] = (validate, apply)
+
+    @property
+    def change_ops(self) -> tuple[str, ...]:
+        """The operations :meth:`submit` accepts (the master's own, then the registered)."""
+        return (*BUILTIN_OPS, *self._ops)
+
     def _validate(self, c: Change) -> None:
-        if c.op == "rate":
+        if c.op in self._ops:
+            self._ops[c.op][0](c)
+        elif c.op == "rate":
             self.agent(str(c.agent))
             c.value = check_rate(str(c.agent), c.value)
         elif c.op == "state":
@@ -324,9 +413,7 @@ class Master:
         elif c.op in ("delta_pos", "delta_or"):
             c.value = check_delta(c.op, c.value)
         else:
-            raise PlanningError(
-                f"unknown change {c.op!r}; use 'rate', 'state', 'delta_pos' or 'delta_or'."
-            )
+            raise PlanningError(f"unknown change {c.op!r}; use one of {list(self.change_ops)}.")
 
     def _checked(self, op: str, value: Any, agent: str | None = None) -> Any:
         c = Change(op, value, agent)
@@ -361,7 +448,9 @@ class Master:
             self.submit(Change("delta_or", orient))
 
     def _apply(self, c: Change) -> dict[str, Any]:
-        if c.op == "rate":
+        if c.op in self._ops:
+            self._ops[c.op][1](c)
+        elif c.op == "rate":
             self.agent(c.agent).rate = int(c.value)
         elif c.op == "state":
             self.agent(c.agent).state = str(c.value)
@@ -428,6 +517,7 @@ class Master:
                 bb.notes[key] = val
         clipped = self.realiser.clip(bb)
         bb.q = self.realiser.realise(bb)
+        bb.cache.clear()
         self.realiser.read_back(bb)
         if self.refresh is not None:
             self.refresh(bb)
@@ -442,20 +532,30 @@ class Master:
             "state": bb.snapshot(),
             "criteria": crit,
         }
+        if self.realiser.last_constraints is not None:
+            rec["constraints"] = self.realiser.last_constraints
         self.log.append(rec)
         bb.tick = k + 1
         return rec
 
     # -- a run ----------------------------------------------------------------------------
     def run(
-        self, max_ticks: int = 2000, *, progress: bool = False, time_budget: float | None = None
+        self,
+        max_ticks: int = 2000,
+        *,
+        progress: bool = False,
+        time_budget: float | None = None,
+        clock: Callable[[], float] = time.perf_counter,
     ) -> RunResult:
         """Tick until success, a local minimum, ``max_ticks`` or ``time_budget`` seconds of
-        wall time (status ``"time_budget"``); returns a :class:`RunResult`.
+        ``clock`` (status ``"time_budget"``); returns a :class:`RunResult`.
 
-        ``progress``: a tqdm bar on stderr.
+        ``progress``: a tqdm bar on stderr; ``clock``: wall time by default,
+        ``time.process_time`` for a budget of process CPU time (on a loaded machine the wall
+        time measures the load as much as the run).  ``RunResult.wall_time_s`` is wall time.
         """
         t0 = time.perf_counter()
+        c0 = clock()
         qs = [self.bb.q.copy()]
         status = "max_ticks"
         lm = None
@@ -474,7 +574,7 @@ class Master:
                 if self.success_fn is not None and self.success_fn(self.bb, crit):
                     status = "success"
                     break
-                if time_budget is not None and time.perf_counter() - t0 > time_budget:
+                if time_budget is not None and clock() - c0 > time_budget:
                     status = "time_budget"
                     break
                 if self.cost_fn is not None:
@@ -541,6 +641,8 @@ def body_shapes(
                 G.computeLocalAABB()
                 s.bound = float(G.aabb_radius) + float(np.linalg.norm(G.aabb_center))
             shapes.append(s)
+    # references into gdata.oMg (updated in place by updateGeometryPlacements; no copies): a
+    # shape's placement is the one of the last call with this gdata
     for s, M in zip(shapes, gdata.oMg, strict=True):
-        s.placement = pin.SE3(M)
+        s.placement = M
     return shapes

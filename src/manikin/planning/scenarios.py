@@ -7,7 +7,9 @@ works the same way).
 * ``cockpit_trap`` (Fig. 4–5): the manikin carries the oxygen bottle (the leading object) from
   ``bottle_start`` through the hatch to ``bottle_goal``; rates Collision 1, Attraction 3,
   Operator 9, Manikin 9.  Success: bottle within 2 cm and 3° of its goal, no penetration of the
-  bottle or the manikin deeper than 1 mm.
+  bottle or the manikin deeper than 1 mm into the scene, nor of the bottle into the manikin's
+  body (its hands and forearms, which hold it, excepted; criterion
+  ``bottle_body_min_distance``, logged every tick).
 * ``wall`` (Fig. 6): the mobile arm's base is attracted toward the wall so that its tool reaches
   the ``hole`` on the hole's axis; repulsion and inverse kinematics agents.  Success: tool within
   5 mm of the hole, tool axis within 2° of the hole's axis, no penetration deeper than 1 mm.
@@ -35,13 +37,14 @@ from manikin.planning.agents import (
     Operator,
     Repulsion,
     Visibility,
-    sight_length,
-    vision_errors,
+    cached_sight_length,
+    cached_vision_errors,
 )
 from manikin.planning.blackboard import VARIABLE_KINDS, Blackboard
-from manikin.planning.criteria import Shape, ShapeSet, obstacle_shapes
+from manikin.planning.criteria import Shape, ShapeSet, min_distance_between, obstacle_shapes
 from manikin.planning.errors import (
     MissingMarkerError,
+    PlanningError,
     TargetOutsideSceneError,
     UnknownScenarioError,
 )
@@ -117,6 +120,47 @@ def _qi(model: Any, joint: str) -> int:
     return int(model.model.idx_qs[model.joint_id(joint)])
 
 
+def _manikin_blackboard(
+    scene: Any,
+    model: Any,
+    start: np.ndarray | None,
+    targets: dict[str, Any],
+    delta_pos: float,
+    delta_or: float,
+    *,
+    carried: bool = False,
+) -> tuple[Blackboard, np.ndarray, tuple[list[int], list[int], list[int]]]:
+    """The manikin's blackboard (aircraft and cockpit traps): the start q0 (neutral, the base
+    at ``start`` = (x_m, y_m, θ_m) if given), the variables base, head (α_b, β_b, θ_b) and bend
+    (lumbar flexion), plus the carried object's pose kind with ``carried``; the head and bend
+    ranges in its notes.  Returns (bb, q0, (base, head, bend) configuration indices)."""
+    q0 = model.neutral()
+    if start is not None:
+        q0[:3] = start
+    ib, ih, il = (
+        [0, 1, 2],
+        [_qi(model, j) for j in ("head_alpha", "head_beta", "head_theta")],
+        [_qi(model, "lumbar_flexion")],
+    )
+    variables = {"base": q0[ib], "head": q0[ih], "bend": q0[il]}
+    kinds = {k: VARIABLE_KINDS[k] for k in variables}
+    if carried:
+        kinds["object"] = VARIABLE_KINDS["object"]
+    bb = Blackboard(
+        scene,
+        model,
+        q0.copy(),
+        variables,
+        kinds,
+        targets=targets,
+        delta_pos=delta_pos,
+        delta_or=delta_or,
+    )
+    bb.notes["head_limits"] = _head_limits(model)
+    bb.notes["bend_limits"] = tuple(model.joint_ranges()["lumbar_flexion"])
+    return bb, q0, (ib, ih, il)
+
+
 def _body_refresh(model: Any, obstacles: list[Shape], frames: tuple[str, ...]):
     data = model.create_data()
     gdata = model.create_collision_data()
@@ -124,6 +168,7 @@ def _body_refresh(model: Any, obstacles: list[Shape], frames: tuple[str, ...]):
     fids = {f: model.frame_id(f) for f in frames}
 
     def refresh(bb: Blackboard) -> None:
+        bb.cache.clear()  # a new state: nothing computed from the old one is kept
         state["shapes"] = body_shapes(model, data, gdata, bb.q, state["shapes"])
         bb.notes["body"] = state["shapes"]
         bb.notes["data"] = data
@@ -161,6 +206,36 @@ def random_start(scenario: str, seed: int) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------ aircraft
+#: A reaching hand succeeds within this distance of its target [m].
+REACH_TOL = 0.02
+
+
+def _reach_and_balance(
+    model: Any, reach: str | None, target: np.ndarray, balance: bool, margin: float
+) -> tuple[dict | None, Any, Any]:
+    """The hand port of a reach (``reach``: a hand frame, pulled to ``target`` by a Position
+    port), the :class:`~manikin.constraints.balance.Balance` row provider of the control step
+    (``balance``; support: the sole corners of both feet, which stand with the trunk, shrunk
+    by ``margin`` [m]), and a Balance used to measure the CoM margin (with or without the
+    rows)."""
+    if reach is not None:
+        try:
+            model.frame_id(reach)
+        except Exception as exc:
+            raise PlanningError(
+                f"reach frame {reach!r} is not a frame of {model.name!r}; give a hand frame "
+                "such as 'right_palm'."
+            ) from exc
+    hands = {reach: (lambda bb: target)} if reach is not None else None
+    if not balance and reach is None:
+        return hands, None, None
+    from manikin.constraints.balance import Balance
+
+    bal = Balance(model, support="feet", margin=margin) if balance else None
+    com = bal if bal is not None else Balance(model, support="feet", margin=margin)
+    return hands, bal, com
+
+
 def _aircraft(
     scene: Any,
     model: Any,
@@ -171,38 +246,31 @@ def _aircraft(
     delta_pos: float = 0.01,
     delta_or: float = 0.03,
     stall_ticks: int = 80,
+    reach: str | None = None,
+    reach_target: np.ndarray | None = None,
+    balance: bool = False,
+    balance_margin: float = 0.02,
 ) -> Master:
     target = np.array(scene.marker("equipment").translation)
+    hand_target = target if reach_target is None else np.asarray(reach_target, float)
+    if reach is not None:
+        check_target_in_scene(scene, hand_target, "reach target")
     check_target_in_scene(scene, target, "gaze target 'equipment'")
     obstacles = obstacle_shapes(scene)
-    q0 = model.neutral()
-    if start is not None:
-        q0[:3] = start
-    ib, ih, il = (
-        [0, 1, 2],
-        [_qi(model, j) for j in ("head_alpha", "head_beta", "head_theta")],
-        [_qi(model, "lumbar_flexion")],
+    bb, q0, (ib, ih, il) = _manikin_blackboard(
+        scene, model, start, {"gaze": target}, delta_pos, delta_or
     )
-    variables = {"base": q0[ib], "head": q0[ih], "bend": q0[il]}
-    kinds = {k: VARIABLE_KINDS[k] for k in variables}
-    bb = Blackboard(
-        scene,
-        model,
-        q0.copy(),
-        variables,
-        kinds,
-        targets={"gaze": target},
-        delta_pos=delta_pos,
-        delta_or=delta_or,
-    )
-    bb.notes["head_limits"] = _head_limits(model)
-    bb.notes["bend_limits"] = tuple(model.joint_ranges()["lumbar_flexion"])
     ignore = [("*foot*", "panel_*")]
     agents: list[Any] = [
         Repulsion("Repulsion", 1, criterion=criterion, ignore=ignore),
         Visibility("Visual", 1),
         HeadOrientation("Cone", 1),
     ]
+    if reach is not None:
+        # a reach with the feet on the floor: the manikin stands where it starts, looks at
+        # the hand's target, bends; the hand is pulled there by its port
+        bb.targets["gaze"] = hand_target
+        agents = [HeadOrientation("Cone", 1, trunk=False)]
     if operator:
         # the operator's intermediate target: a stand point beside the hatch, on the side the
         # manikin starts from (then the attraction agent brings the trunk there)
@@ -218,14 +286,25 @@ def _aircraft(
                 "Operator", 9, leading="base", waypoints=[p], target_key="place", tolerance=0.15
             ),
         ]
-    realiser = Realiser(model, scene, q0, {"base": ib, "head": ih, "bend": il})
-    refresh = _body_refresh(model, obstacles, ("eyes",))
+    hands, bal, com = _reach_and_balance(model, reach, hand_target, balance, balance_margin)
+    realiser = Realiser(
+        model,
+        scene,
+        q0,
+        {"base": ib, "head": ih, "bend": il},
+        hands=hands,
+        balance=bal,
+        # the feet stand on the floor: the base's target is not read back, so the hand port
+        # displaces the base only as far as its posture spring gives (it cannot drag it along)
+        hold=("base",) if reach is not None else (),
+    )
+    refresh = _body_refresh(model, obstacles, ("eyes", *(hands or {})))
     crit_set = ShapeSet(obstacles, margin=0.0)
     lim = bb.notes["head_limits"]
 
     def criteria(bb: Blackboard) -> dict[str, float]:
         eyes = bb.frames["eyes"]
-        _, _, ang = vision_errors(eyes, target)
+        _, _, ang = cached_vision_errors(bb, eyes, target)
         a, b, t = bb.variables["head"]
         inside = all(
             lo - 1e-9 <= v <= hi + 1e-9
@@ -233,8 +312,15 @@ def _aircraft(
                 (a, b, t), (lim["alpha"], lim["beta"], lim["theta"]), strict=True
             )
         )
-        return {
-            "sight_length": sight_length(obstacles, eyes.translation, target),
+        extra = {}
+        if com is not None:
+            extra["com_margin"] = com.com_margin(bb.q)
+        if reach is not None:
+            extra["hand_distance"] = float(
+                np.linalg.norm(bb.frames[reach].translation - hand_target)
+            )
+        return extra | {
+            "sight_length": cached_sight_length(bb, obstacles, eyes.translation, target),
             "gaze_angle": ang,
             "cone_angle": bb.cone_angle,
             "head_dispersion": float(np.linalg.norm([a, b, t])),
@@ -250,10 +336,16 @@ def _aircraft(
             and c["gaze_angle"] <= c["cone_angle"]
             and c["head_in_range"] == 1.0
             and c["min_distance"] >= -PENETRATION_TOL
+            and c.get("hand_distance", 0.0) <= REACH_TOL
         )
 
     def cost(bb: Blackboard, c: dict[str, float]) -> float:
-        return c["sight_length"] + c["gaze_angle"] + max(0.0, -c["min_distance"])
+        return (
+            c["sight_length"]
+            + c["gaze_angle"]
+            + max(0.0, -c["min_distance"])
+            + c.get("hand_distance", 0.0)
+        )
 
     return Master(
         bb,
@@ -270,6 +362,8 @@ def _aircraft(
 # ------------------------------------------------------------------------------ cockpit
 #: Grasp points on the bottle axis (local z, m), right and left hand.
 GRASP_Z = {"right_palm": -0.27, "left_palm": -0.10}
+#: Body shapes allowed to touch the carried bottle (the hands that hold it).
+BOTTLE_BODY_IGNORE = (("oxygen_bottle", "*hand*"), ("oxygen_bottle", "*forearm*"))
 
 
 def _cockpit(
@@ -288,30 +382,16 @@ def _cockpit(
     check_target_in_scene(scene, goal.translation, "bottle goal 'bottle_goal'")
     bottle = scene.obstacle("oxygen_bottle")
     obstacles = obstacle_shapes(scene)
-    q0 = model.neutral()
-    if start is not None:
-        q0[:3] = start
-    ib, ih, il = (
-        [0, 1, 2],
-        [_qi(model, j) for j in ("head_alpha", "head_beta", "head_theta")],
-        [_qi(model, "lumbar_flexion")],
-    )
-    variables = {"base": q0[ib], "head": q0[ih], "bend": q0[il]}
-    kinds = {k: VARIABLE_KINDS[k] for k in variables}
-    kinds["object"] = VARIABLE_KINDS["object"]
-    bb = Blackboard(
+    bb, q0, (ib, ih, il) = _manikin_blackboard(
         scene,
         model,
-        q0.copy(),
-        variables,
-        kinds,
-        targets={"object_goal": goal, "gaze": goal.translation.copy()},
-        delta_pos=delta_pos,
-        delta_or=delta_or,
+        start,
+        {"object_goal": goal, "gaze": goal.translation.copy()},
+        delta_pos,
+        delta_or,
+        carried=True,
     )
     bb.object_pose = pin.SE3(start_M)
-    bb.notes["head_limits"] = _head_limits(model)
-    bb.notes["bend_limits"] = tuple(model.joint_ranges()["lumbar_flexion"])
     oshape = Shape(
         "oxygen_bottle",
         bottle.geometry(),
@@ -374,6 +454,12 @@ def _cockpit(
             "object_distance": dp,
             "object_angle": da,
             "object_min_distance": min(0.0, body_set.min_distance([oshape], reach=0.002)),
+            "bottle_body_min_distance": min(
+                0.0,
+                min_distance_between(
+                    [oshape], bb.notes["body"], ignore=BOTTLE_BODY_IGNORE, reach=0.002
+                ),
+            ),
             "min_distance": min(0.0, body_set.min_distance(bb.notes["body"], reach=0.002)),
             "grasp_error": ge,
             "head_dispersion": float(np.linalg.norm(bb.variables["head"])),
@@ -386,6 +472,7 @@ def _cockpit(
             c["object_distance"] <= 0.02
             and c["object_angle"] <= math.radians(3.0)
             and c["object_min_distance"] >= -PENETRATION_TOL
+            and c["bottle_body_min_distance"] >= -PENETRATION_TOL
             and c["min_distance"] >= -PENETRATION_TOL
         )
 
