@@ -9,14 +9,23 @@ prioritised run.
 
 from __future__ import annotations
 
+import copy
 import math
+import os
 
 import numpy as np
 import pinocchio as pin
 import pytest
 
 from manikin.analysis.passivity import PortSpring, simulate_ports
-from manikin.analysis.tanks import hold_eq4_inputs_tank, tank_balance
+from manikin.analysis.tanks import (
+    PERIODIC,
+    PERIODIC_TANK,
+    hold_eq4_inputs_tank,
+    periodic_run,
+    periodic_springs,
+    tank_balance,
+)
 from manikin.control.architectures import PlainSum, Prioritized
 from manikin.control.tanks import (
     EnergyTank,
@@ -172,6 +181,123 @@ def test_periodic_10k_cycles_bounded():
     assert Ts.min() >= 0.0 and Ts.max() <= TANK["T_max"]
     assert abs(res) <= 1e-6 * scale
     assert 0 < kept < n * int(round(PERIOD / DT))
+
+
+# ---------------------------------------------------------------------------------------------
+# the periodic counterexample run by manikin.simulate itself (analysis.tanks.periodic_run;
+# analyses/tank_periodic.py runs the same for 10⁴ cycles)
+# ---------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def simulate_runs():
+    """periodic_run: the tanked law for 20 cycles (2000 steps of manikin.simulate)."""
+    assert PERIODIC == dict(period=PERIOD, K=K, amp=AMP, phase=PHASE, dt=DT)
+    assert PERIODIC_TANK == TANK
+    return {"tank": periodic_run(TankedPrioritized(damping=0.0, **TANK), 20)}
+
+
+def test_periodic_run_is_the_counterexample(simulate_runs):
+    """periodic_run (the analyses script's run) equals the scalar re-derivation to 1e-12 over
+    20 cycles, tank level and gate included."""
+    _, Emin, xs, Ts, kept, _, _ = _reference(20, "tank", TANK)
+    tr = simulate_runs["tank"]
+    np.testing.assert_allclose(tr.q[:, 0], xs, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(tr.channels["tank_T"], Ts, rtol=0, atol=1e-12)
+    assert int(np.sum(tr.channels["tank_gamma"][:-1] == 0.0)) == kept
+    tb = tank_balance(tr)
+    np.testing.assert_allclose(tb.port_min_margin - TANK["T_init"], Emin, atol=1e-12)
+
+
+def test_simulate_port_energy_bounded_by_the_tank(simulate_runs):
+    """manikin.simulate over 20 cycles: the ports' supplied energy ∫ Σ WᵀV (rectangle rule of
+    the recorded W, V) stays ≥ −T(0) to 1e-9 relative while the tank is drawn down to the
+    gate (γ > 0 on most steps, T ≥ 0, T ≤ T_max)."""
+    tr = simulate_runs["tank"]
+    tb = tank_balance(tr)
+    P = tr.port_power.sum(axis=1)
+    E = np.concatenate([[0.0], np.cumsum(P[:-1] * np.diff(tr.t))])
+    assert E.min() >= -TANK["T_init"] * (1 + 1e-9)
+    assert E.min() < -0.5 * TANK["T_init"]  # the bound is approached, not trivially far
+    assert tb.min_T >= 0.0 and tr.channels["tank_T"].max() <= TANK["T_max"]
+    assert 0.0 < tb.kept_fraction < 0.1
+    assert np.all(tr.channels["P_tank_drawn"] == -tr.channels["P_arch"])
+
+
+def test_discrete_balance_closes(simulate_runs):
+    """The discrete balance (eq. 9.3) of manikin + springs + tank, from the recorded states
+    (errors, stored energy, tank level), the recorded powers (W, V, D_Ba, fill) and the targets'
+    own displacement, closes to ≤ 1e-6 relative (round-off in fact) where the rectangle-rule
+    balance is off by the springs' Euler error; that error is the reported euler_spring term."""
+    tr = simulate_runs["tank"]
+    tb = tank_balance(tr, periodic_springs())
+    assert tb.discrete_relative_residual <= 1e-9
+    assert tb.relative_residual > 1e-3  # the rectangle rule: O(h)
+    assert abs(tb.euler_spring) > 1e-3 * abs(tb.discrete_supplied)
+    # the same with the SpringPort objects of the run as targets
+    from manikin.analysis.passivity import _vector_space_model
+
+    m = _vector_space_model(2)
+    ports = [s.port(m, name=f"spring{i}") for i, s in enumerate(periodic_springs())]
+    assert tank_balance(tr, ports).discrete_residual == tb.discrete_residual
+
+
+def test_discrete_balance_is_not_circular(simulate_runs):
+    """The discrete balance fails when one of its independent inputs is wrong: a target 1 mrad
+    out of phase (the targets' displacement), a port velocity recorded 1e-4 too large (the
+    integrator's Δx = h V), a tank level shifted by 1 µJ."""
+    tr = simulate_runs["tank"]
+    wrong = periodic_springs(params={"phase": PHASE + 1e-3})
+    assert tank_balance(tr, [periodic_springs()[0], wrong[1]]).discrete_relative_residual > 1e-4
+    tampered = copy.deepcopy(tr)
+    tampered.V["spring0"] = tampered.V["spring0"] * (1 + 1e-4)
+    assert tank_balance(tampered, periodic_springs()).discrete_relative_residual > 1e-6
+    tampered = copy.deepcopy(tr)
+    tampered.channels["tank_T"] = tampered.channels["tank_T"].copy()
+    tampered.channels["tank_T"][-1] += 1e-6
+    assert abs(tank_balance(tampered, periodic_springs()).discrete_residual + 1e-6) < 1e-12
+
+
+def test_euler_spring_term_is_first_order():
+    """euler_spring (the explicit step's spring-force lag, eq. 9.3) halves with h while the
+    discrete balance stays at round-off: the only O(h) part of the balance (a tank large
+    enough not to gate, so the runs at the three steps are the same law; port damping 0.5)."""
+    arch = TankedPrioritized(damping=0.0, T_init=100.0, T_min=1.0, T_max=100.0)
+    terms = []
+    for dt in (1e-3, 5e-4, 2.5e-4):
+        tr = periodic_run(arch, 3, dt=dt, B_c=0.5)
+        tb = tank_balance(tr, periodic_springs(B_c=0.5))
+        assert tb.kept_fraction == 1.0
+        assert tb.discrete_relative_residual <= 1e-9
+        terms.append(tb.euler_spring)
+    r1, r2 = terms[0] / terms[1], terms[1] / terms[2]
+    assert 1.8 < r1 < 2.2 and 1.8 < r2 < 2.2
+
+
+def test_tank_balance_bad_input(simulate_runs):
+    tr = simulate_runs["tank"]
+    with pytest.raises(InvalidInputError, match="one target per port"):
+        tank_balance(tr, periodic_springs()[:1])
+    with pytest.raises(InvalidInputError, match="callable"):
+        tank_balance(tr, [1.0, 2.0])
+    short = periodic_run(TankedPrioritized(damping=0.0, **TANK), 1, record=False)
+    with pytest.raises(InvalidInputError, match="record=True"):
+        tank_balance(short, periodic_springs())
+    with pytest.raises(InvalidInputError, match="no tank channels"):
+        tank_balance(periodic_run(Prioritized(damping=0.0), 1), periodic_springs())
+
+
+@pytest.mark.skipif(
+    os.environ.get("MANIKIN_TANK_10K") != "1",
+    reason="10⁶ steps of manikin.simulate (about 30–60 min here); set MANIKIN_TANK_10K=1 "
+    "(analyses/tank_periodic.py runs the same and prints the figures)",
+)
+def test_simulate_10k_cycles():
+    """10⁴ cycles of manikin.simulate (analyses/tank_periodic.py): port energy ≥ −T(0) to 1e-9
+    relative, discrete balance ≤ 1e-6 relative."""
+    tr = periodic_run(TankedPrioritized(damping=0.0, **TANK), 10_000)
+    tb = tank_balance(tr, periodic_springs())
+    assert tb.port_min_margin >= -1e-9 * TANK["T_init"]
+    assert tb.discrete_relative_residual <= 1e-6
+    assert tb.min_T >= 0.0
 
 
 # ---------------------------------------------------------------------------------------------

@@ -694,6 +694,7 @@ class _GeneralLoop:
         self.port_jacobians = [J for _, _, J, _ in step._views]
         self.zero_wrenches = [np.zeros(d) for d in step.dims]
         self.gamma_int = np.zeros(step.nv)
+        self._state_powers = None  # (q, v, powers) of the last state_veto, reused once
         self.coupling = None
         if guides:
             from manikin.control.guides import GuideCoupling
@@ -825,8 +826,11 @@ class _GeneralLoop:
         if not self.stateful:
             return False
         terms = self.step.port_terms(v)
-        p_arch = self.architecture_powers(q, v, terms["W"])[0]
-        return bool(self.arch.state_veto(p_arch, terms, self.step.h))
+        powers = self.architecture_powers(q, v, terms["W"])
+        vetoed = bool(self.arch.state_veto(powers[0], terms, self.step.h))
+        # at the applied v these powers are the step's: advance_state / the recording reuse them
+        self._state_powers = None if vetoed else (q, v, powers)
+        return vetoed
 
     def advance_state(self, q: np.ndarray, v: np.ndarray) -> None:
         """Hook for a stateful architecture (:mod:`manikin.control.tanks`): its state's Euler step
@@ -844,6 +848,9 @@ class _GeneralLoop:
         ``P_arch = Σ_i W_iᵀ J_i v − vᵀ Γ_arch(W)`` (Γ_arch from ``arch.torque``, computed
         independently of the closed loop; 0 for the plain sum), ``P_internal = vᵀ Γ_int`` the
         power the internal potential's channel delivers, ``U_internal = α U(q)``."""
+        c = self._state_powers
+        if c is not None and c[0] is q and c[1] is v:  # computed by state_veto at this (q, v)
+            return c[2]
         step = self.step
         p_arch = 0.0
         if step.M:

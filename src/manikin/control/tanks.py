@@ -220,6 +220,7 @@ class TankedArchitecture(Architecture):
         self.E_drawn = 0.0
         self.vetoes = 0
         self._pending: tuple[float, float, float] | None = None
+        self._last_update: tuple | None = None
 
     # -- the architecture ---------------------------------------------------------------------
     def torque(self, Js, Ws, B_a, grad_U=None):
@@ -271,19 +272,31 @@ class TankedArchitecture(Architecture):
         whatever one step draws; the smooth gate above T_min does the rest."""
         if self.gamma == 1.0:
             return False
-        T_next, _ = self.tank.update(self.T, float(p_arch), self._dissipation(terms), h)
+        T_next, _ = self._update(float(p_arch), self._dissipation(terms), h)
         if T_next >= 0.0:
             return False
         self.gamma = 1.0
+        self._last_update = None
         self.vetoes += 1
         return True
+
+    def _update(self, p_arch: float, D: float, h: float) -> tuple[float, float]:
+        """:meth:`EnergyTank.update` from the current T, computed once per (P_arch, D, h): the
+        veto and the record of one step share it."""
+        key = (self.T, p_arch, D, h)
+        last = self._last_update
+        if last is not None and last[0] == key:
+            return last[1]
+        out = self.tank.update(self.T, p_arch, D, h)
+        self._last_update = (key, out)
+        return out
 
     def state_record(self, p_arch: float, terms: dict, h: float) -> dict[str, float]:
         """The channels' values at the current step (state at its start, powers over it) and
         the pending update ``T⁺`` from P_arch [W] and the step's dissipation
         ``terms["D_Ba"] + Σ terms["D_Bc"]`` (h [s])."""
         D = self._dissipation(terms)
-        T_next, fill = self.tank.update(self.T, float(p_arch), D, h)
+        T_next, fill = self._update(float(p_arch), D, h)
         self._pending = (T_next, fill, float(p_arch))
         return {
             "tank_T": self.T,
@@ -330,17 +343,11 @@ class TankedPrioritized(TankedArchitecture):
 # ------------------------------------------------------------------------------------------------
 
 
-
-
 # ------------------------------------------------------------------------------------------------
 # eq. 4 with a tank: the adversary's held wrench inputs
 # ------------------------------------------------------------------------------------------------
 
 
-
-
 # ------------------------------------------------------------------------------------------------
 # viewing
 # ------------------------------------------------------------------------------------------------
-
-
