@@ -479,6 +479,51 @@ def test_control_step_advances_its_own_tank():
     assert step._loop.arch is not arch and arch.T == TANK["T_init"]
 
 
+class _CountingTank(TankedPrioritized):
+    """TankedPrioritized counting its torque evaluations (the P_arch channel's Γ_arch)."""
+
+    calls = 0
+
+    def torque(self, Js, Ws, B_a, grad_U=None):
+        type(self).calls += 1
+        return super().torque(Js, Ws, B_a, grad_U)
+
+
+def test_p_arch_computed_once_per_step():
+    """The step evaluates P_arch (Γ_arch = arch.torque) once per step: the veto's value is the
+    one the tank integrates and simulate records; a vetoed step (γ → 1, loop closed again)
+    evaluates it once more, at its new velocity.  Same results as TankedPrioritized."""
+    from manikin.analysis.passivity import _vector_space_model
+    from manikin.control.step import ControlStep
+
+    m = _vector_space_model(2)
+    ports = [s.port(m, name=f"s{i}") for i, s in enumerate(periodic_springs())]
+    n = 300
+    qs = []
+    for cls in (_CountingTank, TankedPrioritized):
+        step = ControlStep(m, ports, dt=DT, architecture=cls(damping=0.0, **TANK), plant="first")
+        _CountingTank.calls = 0
+        q = np.zeros(2)
+        for k in range(n):
+            q, _ = step.step(q, k * DT)
+        qs.append((q, step._loop.arch.T))
+        if cls is _CountingTank:
+            vetoes = step._loop.arch.vetoes
+            assert vetoes > 0
+            assert _CountingTank.calls == n + vetoes
+    assert qs[0][0].tobytes() == qs[1][0].tobytes() and qs[0][1] == qs[1][1]
+    _CountingTank.calls = 0
+    tr = periodic_run(_CountingTank(damping=0.0, **TANK), n * DT / PERIOD)
+    ref = periodic_run(TankedPrioritized(damping=0.0, **TANK), n * DT / PERIOD)
+    assert np.array_equal(tr.q, ref.q)
+    assert np.array_equal(tr.channels["P_arch"], ref.channels["P_arch"])
+    ch, tank = tr.channels, EnergyTank(**TANK)
+    pairs = zip(ch["tank_gamma"], ch["tank_T"], strict=True)
+    vetoed = sum(g == 1.0 and tank.gate(T) < 1.0 for g, T in pairs)
+    assert vetoed > 0
+    assert _CountingTank.calls == (n + 1) + vetoed  # one per row, two on a vetoed row
+
+
 def test_view_prints_the_tank_and_writes_its_plot(tmp_path, capsys):
     """manikin view on a tanked run: a one-line tank summary and <html>.tank.png beside the
     HTML (refused when it exists, without --overwrite)."""
