@@ -23,14 +23,20 @@ from pathlib import Path
 
 import numpy as np
 
-from manikin.analysis.tanks import PERIODIC, PERIODIC_TANK, periodic_run, tank_balance
+from manikin.analysis.tanks import (
+    PERIODIC,
+    PERIODIC_TANK,
+    periodic_run,
+    periodic_springs,
+    tank_balance,
+)
 from manikin.control.architectures import Prioritized
 from manikin.control.tanks import TankedPrioritized
 from manikin.sim.trajectory import Trajectory
 
 
 def _figures(traj: Trajectory) -> dict:
-    tb = tank_balance(traj)
+    tb = tank_balance(traj, periodic_springs())
     T0 = float(traj.channels["tank_T"][0])
     out = {
         "steps": int(len(traj.t) - 1),
@@ -43,12 +49,12 @@ def _figures(traj: Trajectory) -> dict:
         "max_T_J": float(np.max(traj.channels["tank_T"])),
         "kept_fraction": tb.kept_fraction,
         "port_relative_residual": tb.port_relative_residual,
-        "relative_residual": tb.relative_residual,
-        "supplied_J": tb.supplied,
+        "rectangle_rule_relative_residual": tb.relative_residual,
+        "targets_work_J": tb.discrete_supplied,
+        "euler_spring_J": tb.euler_spring,
+        "discrete_residual_J": tb.discrete_residual,
+        "discrete_relative_residual": tb.discrete_relative_residual,
     }
-    for k in ("discrete_relative_residual", "discrete_residual", "discrete_supplied"):
-        if hasattr(tb, k):
-            out[k] = getattr(tb, k)
     return out
 
 
