@@ -287,7 +287,8 @@ def test_tank_balance_bad_input(simulate_runs):
 
 @pytest.mark.skipif(
     os.environ.get("MANIKIN_TANK_10K") != "1",
-    reason="10⁶ steps of manikin.simulate (about 30–60 min here); set MANIKIN_TANK_10K=1 "
+    reason="10⁶ steps of manikin.simulate (18 CPU-min, 70 min wall on the shared 2-core "
+    "machine); set MANIKIN_TANK_10K=1 "
     "(analyses/tank_periodic.py runs the same and prints the figures)",
 )
 def test_simulate_10k_cycles():
