@@ -57,11 +57,18 @@ import numpy as np  # noqa: E402
 import pinocchio as pin  # noqa: E402
 from scipy.linalg import lapack  # noqa: E402
 
-from manikin.constraints.stage import ConstraintStage, Contacts
-from manikin.control.step import ControlStep
-from manikin.model.loading import Model, load_model, load_urdf
-from manikin.ports.frame_ports import Pose6D
-from manikin.scene.description import load_scene
+try:
+    from manikin.constraints.stage import ConstraintStage, Contacts
+    from manikin.control.step import ControlStep
+    from manikin.model.loading import Model, load_model, load_urdf
+    from manikin.ports.frame_ports import Pose6D
+    from manikin.scene.description import load_scene
+except ImportError:  # a tree before the package layout (--legacy-src, --only guided-self)
+    from manikin.constraints import ConstraintStage, Contacts  # type: ignore[no-redef]
+    from manikin.models import Model, load_model, load_urdf  # type: ignore[no-redef]
+    from manikin.ports import Pose6D  # type: ignore[no-redef]
+    from manikin.scene import load_scene  # type: ignore[no-redef]
+    from manikin.simulation import ControlStep  # type: ignore[no-redef]
 
 DT = 1e-3
 MANIKIN_FRAMES = ("left_palm", "right_palm", "left_foot", "right_foot")
@@ -722,9 +729,19 @@ class PrioritizedImpl(ManikinImpl):
 
 
 def _drill_module():
+    """The drill experiment: ``manikin.experiments.drill`` (this tree), else the importable
+    manikin's own ``analyses/drill_guide.py`` (a tree before the package layout)."""
     import importlib.util
 
-    path = Path(__file__).resolve().parents[1] / "analyses" / "drill_guide.py"
+    import manikin
+
+    try:
+        from manikin.experiments import drill
+
+        return drill
+    except ImportError:
+        pass
+    path = Path(manikin.__file__).resolve().parents[2] / "analyses" / "drill_guide.py"
     spec = importlib.util.spec_from_file_location("drill_guide_bench", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
@@ -736,8 +753,12 @@ def guided_drill_times(steps: int, warmup_s: float = 0.6) -> dict:
     ``advance``: manikin posture port, both guides engaged, joint limits + hand/forearm–wall
     contacts + the drill-tip row), from ``warmup_s`` of simulated time on (the guides engage
     at 0.5 s).  Runs on whatever ``manikin`` is importable (so also on an older tree)."""
-    from manikin.control.guides import GuidedStep
-    from manikin.control.plant import FirstOrderPlant
+    try:
+        from manikin.control.guides import GuidedStep
+        from manikin.control.plant import FirstOrderPlant
+    except ImportError:  # a tree before the package layout
+        from manikin.guides import GuidedStep  # type: ignore[no-redef]
+        from manikin.plant import FirstOrderPlant  # type: ignore[no-redef]
 
     mod = _drill_module()
     setup = mod.build(1, warmup_s + steps * DT + 0.1, 0.5)

@@ -231,74 +231,89 @@ def tree_ldl_solve(B, parents, nvsub, b, cond_max, x, U, D):
 
 
 @njit(cache=True)
-def metric_solve(J, offs, cols, ncols, S, KB, er, B_a, cond_max, tree, parents, nvsub, U, D, diag):
-    """B = B_a + (S J)ᵀ(S J) (S block diagonal by port); B v = Jᵀ (KB er) by Cholesky
-    B = L Lᵀ (tree: B = U D Uᵀ into U, D).  Returns (status, B, v): status 0 (ok), 1 (not
-    positive definite),
-    2 ((max Lᵢᵢ / min Lᵢᵢ)² > cond_max) or 3 (non-finite solution).  ``diag``: S, K and B_c
-    are diagonal, so the products skip their zero terms (the same sums)."""
-    M, nv = J.shape
-    v = np.zeros(nv)
-    B = B_a.copy()
-    # B += Σ_k (S_k J_k)ᵀ (S_k J_k) over each port's rows [offs[k], offs[k+1]) and the columns
-    # cols[k, :ncols[k]] (sorted) that can be non-zero: the frames' supports
+def _scaled_port_rows(J, S, a, m, cols_k, n, diag, T):
+    """T (m × n) = S_k J_k on the port's support columns ``cols_k[:n]`` (rows a … a+m−1)."""
+    for i in range(m):
+        if diag:
+            sii = S[a + i, a + i]
+            for c in range(n):
+                T[i, c] = sii * J[a + i, cols_k[c]]
+            continue
+        for c in range(n):
+            col = cols_k[c]
+            s = 0.0
+            for r in range(m):
+                s += S[a + i, a + r] * J[a + r, col]
+            T[i, c] = s
+
+
+@njit(cache=True)
+def _add_gram(T, cols_k, n, B):
+    """B[cols, cols] += Tᵀ T (upper triangle computed, mirrored)."""
+    m = T.shape[0]
+    for c1 in range(n):
+        i1 = cols_k[c1]
+        for c2 in range(c1, n):
+            s = 0.0
+            for i in range(m):
+                s += T[i, c1] * T[i, c2]
+            i2 = cols_k[c2]
+            B[i1, i2] += s
+            if i2 != i1:
+                B[i2, i1] += s
+
+
+@njit(cache=True)
+def _metric_into(J, offs, cols, ncols, S, diag, B):
+    """B += Σ_k (S_k J_k)ᵀ (S_k J_k) over each port's rows [offs[k], offs[k+1]) and the
+    columns cols[k, :ncols[k]] (sorted) that can be non-zero: the frames' supports."""
     for k in range(offs.shape[0] - 1):
         a = offs[k]
         m = offs[k + 1] - a
         n = ncols[k]
         T = np.empty((m, n))
-        for i in range(m):
-            if diag:
-                sii = S[a + i, a + i]
-                for c in range(n):
-                    T[i, c] = sii * J[a + i, cols[k, c]]
-                continue
-            for c in range(n):
-                col = cols[k, c]
-                s = 0.0
-                for r in range(m):
-                    s += S[a + i, a + r] * J[a + r, col]
-                T[i, c] = s
-        for c1 in range(n):
-            i1 = cols[k, c1]
-            for c2 in range(c1, n):
-                s = 0.0
-                for i in range(m):
-                    s += T[i, c1] * T[i, c2]
-                i2 = cols[k, c2]
-                B[i1, i2] += s
-                if i2 != i1:
-                    B[i2, i1] += s
-    rhs = np.zeros(nv)
-    if diag:  # zk = K_kk e_k + B_c,kk r_k over the port's support columns
+        _scaled_port_rows(J, S, a, m, cols[k], n, diag, T)
+        _add_gram(T, cols[k], n, B)
+
+
+@njit(cache=True)
+def _rhs_into(J, offs, cols, ncols, KB, er, diag, rhs):
+    """rhs = Jᵀ (KB er) (diag: zk = K_kk e_k + B_c,kk r_k over the port's support columns)."""
+    M, nv = J.shape
+    if diag:
         for p in range(offs.shape[0] - 1):
             for k in range(offs[p], offs[p + 1]):
                 zk = KB[k, k] * er[k] + KB[k, M + k] * er[M + k]
                 for c in range(ncols[p]):
                     i = cols[p, c]
                     rhs[i] += J[k, i] * zk
-    else:
-        for k in range(M):
-            zk = 0.0
-            for c in range(KB.shape[1]):
-                zk += KB[k, c] * er[c]
-            for i in range(nv):
-                rhs[i] += J[k, i] * zk
-    if tree:
-        status = tree_ldl_solve(B, parents, nvsub, rhs, cond_max, v, U, D)
-        if status == 0:
-            for i in range(nv):
-                if not np.isfinite(v[i]):
-                    return 3, B, v
-        return status, B, v
-    # Cholesky B = L Lᵀ (lower)
-    L = np.zeros((nv, nv))
+        return
+    for k in range(M):
+        zk = 0.0
+        for c in range(KB.shape[1]):
+            zk += KB[k, c] * er[c]
+        for i in range(nv):
+            rhs[i] += J[k, i] * zk
+
+
+@njit(cache=True)
+def _all_finite(v):
+    for i in range(v.shape[0]):
+        if not np.isfinite(v[i]):
+            return False
+    return True
+
+
+@njit(cache=True)
+def _dense_cholesky(B, L):
+    """B = L Lᵀ (lower, into the zeroed L); False when a pivot is not > 0."""
+    nv = B.shape[0]
     for j in range(nv):
         s = B[j, j]
         for k in range(j):
             s -= L[j, k] * L[j, k]
         if not (s > 0.0):
-            return 1, B, v
+            return False
         d = np.sqrt(s)
         L[j, j] = d
         inv = 1.0 / d
@@ -307,15 +322,26 @@ def metric_solve(J, offs, cols, ncols, S, KB, er, B_a, cond_max, tree, parents, 
             for k in range(j):
                 s -= L[i, k] * L[j, k]
             L[i, j] = s * inv
+    return True
+
+
+@njit(cache=True)
+def _diag_ratio_squared(L):
+    """(max Lᵢᵢ / min Lᵢᵢ)²."""
     dmin = L[0, 0]
     dmax = L[0, 0]
-    for j in range(nv):
+    for j in range(L.shape[0]):
         if L[j, j] < dmin:
             dmin = L[j, j]
         if L[j, j] > dmax:
             dmax = L[j, j]
-    if (dmax / dmin) ** 2 > cond_max:
-        return 2, B, v
+    return (dmax / dmin) ** 2
+
+
+@njit(cache=True)
+def _cholesky_solve_into(L, rhs, v):
+    """v = (L Lᵀ)⁻¹ rhs."""
+    nv = L.shape[0]
     y = np.empty(nv)
     for i in range(nv):
         s = rhs[i]
@@ -327,9 +353,34 @@ def metric_solve(J, offs, cols, ncols, S, KB, er, B_a, cond_max, tree, parents, 
         for k in range(i + 1, nv):
             s -= L[k, i] * v[k]
         v[i] = s / L[i, i]
-    for i in range(nv):
-        if not np.isfinite(v[i]):
+
+
+@njit(cache=True)
+def metric_solve(J, offs, cols, ncols, S, KB, er, B_a, cond_max, tree, parents, nvsub, U, D, diag):
+    """B = B_a + (S J)ᵀ(S J) (S block diagonal by port); B v = Jᵀ (KB er) by Cholesky
+    B = L Lᵀ (tree: B = U D Uᵀ into U, D).  Returns (status, B, v): status 0 (ok), 1 (not
+    positive definite),
+    2 ((max Lᵢᵢ / min Lᵢᵢ)² > cond_max) or 3 (non-finite solution).  ``diag``: S, K and B_c
+    are diagonal, so the products skip their zero terms (the same sums)."""
+    nv = J.shape[1]
+    v = np.zeros(nv)
+    B = B_a.copy()
+    _metric_into(J, offs, cols, ncols, S, diag, B)
+    rhs = np.zeros(nv)
+    _rhs_into(J, offs, cols, ncols, KB, er, diag, rhs)
+    if tree:
+        status = tree_ldl_solve(B, parents, nvsub, rhs, cond_max, v, U, D)
+        if status == 0 and not _all_finite(v):
             return 3, B, v
+        return status, B, v
+    L = np.zeros((nv, nv))
+    if not _dense_cholesky(B, L):
+        return 1, B, v
+    if _diag_ratio_squared(L) > cond_max:
+        return 2, B, v
+    _cholesky_solve_into(L, rhs, v)
+    if not _all_finite(v):
+        return 3, B, v
     return 0, B, v
 
 
@@ -474,33 +525,21 @@ MAX_PIVOTS = 8
 
 
 @njit(cache=True)
-def dual_guess(B, parents, nvsub, U, D, have, J, v_free, b, guess, tol, X, W, c, lam, x, s, res):
-    """The dual LCP ``0 ≤ λ ⟂ W λ + c ≥ 0`` of the velocity QP and its active-set guess.
-
-    Factors B (tree sparsity, :func:`tree_factor`, into U, D; ``have``: U, D already hold
-    B's factor, as :func:`metric_solve` leaves it), forms ``X = B⁻¹Jᵀ`` (nv, m),
-    ``W = J X`` (m, m, symmetrised) and ``c = J v_f − b``.  With the guessed active set
-    (``guess``: bool mask (m,), may be empty) solves ``W_AA λ_A = −c_A`` and accepts when
-    ``λ_A ≥ −tol`` and ``W λ + c ≥ −tol``; otherwise drops the rows with ``λ_k < −tol`` (or,
-    when there are none, adds the rows with ``(W λ + c)_k < −tol``) and tries again, at most
-    :data:`MAX_PIVOTS` times (block principal pivoting; every accepted λ satisfies the LCP
-    to tol whatever the path).  Then ``x = v_f + X λ``, ``s = J x − b`` and
-    ``res = (primal, dual, complementarity)`` as :func:`manikin.constraints.qp.residuals`.
-    Returns 0 (accepted; X not computed), 1 (rejected: X, W, c valid) or 2 (B not positive
-    definite: nothing valid)."""
-    nv = B.shape[0]
-    m = J.shape[0]
-    if not have and not tree_factor(B, parents, nvsub, U, D):
-        return 2
-    # Y = U⁻¹ Jᵀ (leaf-to-root sweep per row), W = Yᵀ D⁻¹ Y (symmetric by construction),
-    # X = B⁻¹ Jᵀ = U⁻ᵀ D⁻¹ Y only when the QP needs it; x by one root-to-leaf sweep
-    Y = np.empty((m, nv))
+def _tree_rows_solve(J, U, nvsub, Y):
+    """Y = U⁻¹ Jᵀ stored by rows (leaf-to-root sweep per row of J)."""
+    m, nv = J.shape
     for k in range(m):
         for j in range(nv - 1, -1, -1):
             t = J[k, j]
             for kk in range(j + 1, j + nvsub[j]):
                 t -= U[j, kk] * Y[k, kk]
             Y[k, j] = t
+
+
+@njit(cache=True)
+def _dual_matrix(Y, D, J, v_free, b, W, c):
+    """W = Yᵀ D⁻¹ Y (symmetric by construction) and c = J v_f − b."""
+    m, nv = J.shape
     for a in range(m):
         for bb in range(a, m):
             t = 0.0
@@ -512,63 +551,95 @@ def dual_guess(B, parents, nvsub, U, D, have, J, v_free, b, guess, tol, X, W, c,
         for i in range(nv):
             t += J[a, i] * v_free[i]
         c[a] = t - b[a]
-    # block principal pivoting from the guess: solve on A, drop the rows with λ < −tol, add
-    # the rows with (Wλ + c) < −tol, repeat; accepted only when no row is violated
+
+
+@njit(cache=True)
+def _solve_on_active(W, c, A, lA_out):
+    """(indices of A, λ_A = −W_AA⁻¹ c_A or None when W_AA is not positive definite)."""
+    m = A.shape[0]
+    na = 0
+    for a in range(m):
+        if A[a]:
+            na += 1
+    idx = np.empty(na, dtype=np.int64)
+    na = 0
+    for a in range(m):
+        if A[a]:
+            idx[na] = a
+            na += 1
+    WA = np.empty((na, na))
+    rA = np.empty(na)
+    for p in range(na):
+        rA[p] = -c[idx[p]]
+        for r in range(na):
+            WA[p, r] = W[idx[p], idx[r]]
+    lA = np.empty(na)
+    ok = _chol_solve_small(WA, rA, lA)
+    return idx, lA, ok
+
+
+@njit(cache=True)
+def _drop_negative(idx, lA, tol, A, lam):
+    """λ from λ_A (clipped at 0); drops the rows with λ_k < −tol from A.  Returns 0 (none
+    dropped), 1 (some dropped) or 2 (a non-finite λ)."""
+    for a in range(lam.shape[0]):
+        lam[a] = 0.0
+    changed = 0
+    for p in range(idx.shape[0]):
+        if not (lA[p] >= -tol):  # also catches NaN
+            if not np.isfinite(lA[p]):
+                return 2
+            A[idx[p]] = False
+            changed = 1
+        lam[idx[p]] = lA[p] if lA[p] > 0.0 else 0.0
+    return changed
+
+
+@njit(cache=True)
+def _add_violated(W, c, lam, tol, A):
+    """Adds the rows with (W λ + c)_k < −tol to A; True when it added one."""
+    m = c.shape[0]
+    changed = False
+    for a in range(m):
+        t = c[a]
+        for r in range(m):
+            t += W[a, r] * lam[r]
+        if t < -tol:
+            A[a] = True
+            changed = True
+    return changed
+
+
+@njit(cache=True)
+def _pivot_from_guess(W, c, guess, tol, lam):
+    """Block principal pivoting from the guess (see :func:`dual_guess`): True when accepted
+    (λ in ``lam``), False when W_AA is singular, λ not finite or the pivots run out."""
     A = guess.copy()
-    w = np.empty(m)
-    ok = False
     for _it in range(MAX_PIVOTS + 1):
-        na = 0
-        for a in range(m):
-            if A[a]:
-                na += 1
-        idx = np.empty(na, dtype=np.int64)
-        na = 0
-        for a in range(m):
-            if A[a]:
-                idx[na] = a
-                na += 1
-        WA = np.empty((na, na))
-        rA = np.empty(na)
-        for p in range(na):
-            rA[p] = -c[idx[p]]
-            for r in range(na):
-                WA[p, r] = W[idx[p], idx[r]]
-        lA = np.empty(na)
-        if not _chol_solve_small(WA, rA, lA):
+        idx, lA, ok = _solve_on_active(W, c, A, lam)
+        if not ok:
             # W_AA singular (dependent active rows): λ not unique, let the QP decide
-            return _fill_x(U, D, parents, Y, X)
-        for a in range(m):
-            lam[a] = 0.0
-        changed = False
-        for p in range(na):
-            if not (lA[p] >= -tol):  # also catches NaN
-                if not np.isfinite(lA[p]):
-                    return _fill_x(U, D, parents, Y, X)
-                A[idx[p]] = False
-                changed = True
-            lam[idx[p]] = lA[p] if lA[p] > 0.0 else 0.0
-        if changed:
+            return False
+        dropped = _drop_negative(idx, lA, tol, A, lam)
+        if dropped == 2:
+            return False
+        if dropped == 1:
             continue
-        for a in range(m):
-            t = c[a]
-            for r in range(m):
-                t += W[a, r] * lam[r]
-            w[a] = t
-            if t < -tol:
-                A[a] = True
-                changed = True
-        if not changed:
-            ok = True
-            break
-    if not ok:
-        return _fill_x(U, D, parents, Y, X)
+        if not _add_violated(W, c, lam, tol, A):
+            return True
+    return False
+
+
+@njit(cache=True)
+def _apply_forces(Y, D, U, parents, lam, v_free, x):
+    """x = v_f + B⁻¹Jᵀλ = v_f + U⁻ᵀ D⁻¹ (Y λ)."""
+    m, nv = Y.shape
     z = np.zeros(nv)
     for k in range(m):
         if lam[k] != 0.0:
             for j in range(nv):
                 z[j] += Y[k, j] * lam[k]
-    for j in range(nv):  # B⁻¹Jᵀλ = U⁻ᵀ D⁻¹ (Y λ)
+    for j in range(nv):
         t = z[j] / D[j]
         i = parents[j]
         while i >= 0:
@@ -577,6 +648,12 @@ def dual_guess(B, parents, nvsub, U, D, have, J, v_free, b, guess, tol, X, W, c,
         z[j] = t
     for i in range(nv):
         x[i] = v_free[i] + z[i]
+
+
+@njit(cache=True)
+def _primal_complementarity(J, b, x, lam, s):
+    """s = J x − b; returns (max(0, −min s), max |min(λ, s)|)."""
+    m, nv = J.shape
     primal = 0.0
     comp = 0.0
     for a in range(m):
@@ -589,7 +666,13 @@ def dual_guess(B, parents, nvsub, U, D, have, J, v_free, b, guess, tol, X, W, c,
         mn = lam[a] if lam[a] < t else t
         if abs(mn) > comp:
             comp = abs(mn)
-    # B (x − v_f) − Jᵀλ; B is zero outside the tree's ancestor pairs
+    return primal, comp
+
+
+@njit(cache=True)
+def _tree_dual_residual(B, parents, x, v_free, J, lam):
+    """max |B (x − v_f) − Jᵀλ|; B is zero outside the tree's ancestor pairs."""
+    m, nv = J.shape
     dx = np.empty(nv)
     for i in range(nv):
         dx[i] = x[i] - v_free[i]
@@ -608,8 +691,40 @@ def dual_guess(B, parents, nvsub, U, D, have, J, v_free, b, guess, tol, X, W, c,
             t -= J[k, i] * lam[k]
         if abs(t) > dual:
             dual = abs(t)
+    return dual
+
+
+@njit(cache=True)
+def dual_guess(B, parents, nvsub, U, D, have, J, v_free, b, guess, tol, X, W, c, lam, x, s, res):
+    """The dual LCP ``0 ≤ λ ⟂ W λ + c ≥ 0`` of the velocity QP and its active-set guess.
+
+    Factors B (tree sparsity, :func:`tree_factor`, into U, D; ``have``: U, D already hold
+    B's factor, as :func:`metric_solve` leaves it), forms ``X = B⁻¹Jᵀ`` (nv, m),
+    ``W = J X`` (m, m, symmetrised) and ``c = J v_f − b``.  With the guessed active set
+    (``guess``: bool mask (m,), may be empty) solves ``W_AA λ_A = −c_A`` and accepts when
+    ``λ_A ≥ −tol`` and ``W λ + c ≥ −tol``; otherwise drops the rows with ``λ_k < −tol`` (or,
+    when there are none, adds the rows with ``(W λ + c)_k < −tol``) and tries again, at most
+    :data:`MAX_PIVOTS` times (block principal pivoting; every accepted λ satisfies the LCP
+    to tol whatever the path).  Then ``x = v_f + X λ``, ``s = J x − b`` and
+    ``res = (primal, dual, complementarity)`` as :func:`manikin.constraints.qp.residuals`.
+    Returns 0 (accepted; X not computed), 1 (rejected: X, W, c valid) or 2 (B not positive
+    definite: nothing valid)."""
+    nv = B.shape[0]
+    m = J.shape[0]
+    if not have and not tree_factor(B, parents, nvsub, U, D):
+        return 2
+    # Y = U⁻¹ Jᵀ, W = Yᵀ D⁻¹ Y; X = B⁻¹ Jᵀ = U⁻ᵀ D⁻¹ Y only when the QP needs it
+    Y = np.empty((m, nv))
+    _tree_rows_solve(J, U, nvsub, Y)
+    _dual_matrix(Y, D, J, v_free, b, W, c)
+    # block principal pivoting from the guess: solve on A, drop the rows with λ < −tol, add
+    # the rows with (Wλ + c) < −tol, repeat; accepted only when no row is violated
+    if not _pivot_from_guess(W, c, guess, tol, lam):
+        return _fill_x(U, D, parents, Y, X)
+    _apply_forces(Y, D, U, parents, lam, v_free, x)
+    primal, comp = _primal_complementarity(J, b, x, lam, s)
     res[0] = primal
-    res[1] = dual
+    res[1] = _tree_dual_residual(B, parents, x, v_free, J, lam)
     res[2] = comp
     return 0
 
@@ -653,20 +768,10 @@ def stage_lcp(
     b, s, lam, x, res = out
     nv = B.shape[0]
     m = J.shape[0]
-    fast = True
-    for a in range(m):
-        p = phi[a]
-        pt = gamma * p if p < 0.0 else p
-        b[a] = -pt / h
-        t = 0.0
-        for i in range(nv):
-            t += J[a, i] * v_free[i]
-        s[a] = t - b[a]
-        if not np.isfinite(s[a]):
-            return 3
-        if s[a] < -fast_tol:
-            fast = False
-    if fast:
+    code = _free_step(J, phi, v_free, h, gamma, fast_tol, b, s)
+    if code == 3:
+        return 3
+    if code == 0:
         for a in range(m):
             active[a] = s[a] <= active_tol
         return 0
@@ -680,30 +785,63 @@ def stage_lcp(
     st = dual_guess(B, parents, nvsub, U, D, have, J, v_free, b, guess, tol, X, W, c, lam, x, s, r3)
     if st != 0:
         return 2
-    for i in range(nv):
-        if not np.isfinite(x[i]):
-            return 3
+    if not _all_finite(x):
+        return 3
     if r3[0] > tol or r3[1] > tol or r3[2] > tol:  # would be polished: let the QP path do it
         return 2
-    power = 0.0
-    injected = 0.0
-    for a in range(m):
-        jx = s[a] + b[a]  # J x
-        power += lam[a] * jx
-        if phi[a] < 0.0:
-            injected += lam[a] * jx
+    power, injected = _row_powers(lam, s, b, phi)
     res[0] = r3[0]
     res[1] = r3[1]
     res[2] = r3[2]
     res[3] = power
     res[4] = injected
+    _remember_active(mem, ids, lam, s, active_tol, active)
+    return 1
+
+
+@njit(cache=True)
+def _free_step(J, phi, v_free, h, gamma, fast_tol, b, s):
+    """b = −φ̃/h and s = J v_f − b; returns 0 (free step: every s ≥ −fast_tol), 1 (not) or 3
+    (a non-finite s)."""
+    m, nv = J.shape
+    fast = True
+    for a in range(m):
+        p = phi[a]
+        pt = gamma * p if p < 0.0 else p
+        b[a] = -pt / h
+        t = 0.0
+        for i in range(nv):
+            t += J[a, i] * v_free[i]
+        s[a] = t - b[a]
+        if not np.isfinite(s[a]):
+            return 3
+        if s[a] < -fast_tol:
+            fast = False
+    return 0 if fast else 1
+
+
+@njit(cache=True)
+def _row_powers(lam, s, b, phi):
+    """(λᵀ J x, the same over the rows with φ < 0), J x = s + b."""
+    power = 0.0
+    injected = 0.0
+    for a in range(lam.shape[0]):
+        jx = s[a] + b[a]  # J x
+        power += lam[a] * jx
+        if phi[a] < 0.0:
+            injected += lam[a] * jx
+    return power, injected
+
+
+@njit(cache=True)
+def _remember_active(mem, ids, lam, s, active_tol, active):
+    """mem ← the rows with λ > active_tol (by key); active = s ≤ active_tol."""
     for k in range(mem.shape[0]):
         mem[k] = False
-    for a in range(m):
+    for a in range(lam.shape[0]):
         if lam[a] > active_tol:
             mem[ids[a]] = True
         active[a] = s[a] <= active_tol
-    return 1
 
 
 @njit(cache=True)
@@ -840,3 +978,373 @@ def normal_rows(dataJ, N, pa, pb, ja, jb, mask, out):
             va = ax * dataJ[3, c] + ay * dataJ[4, c] + az * dataJ[5, c]
             vb = bx * dataJ[3, c] + by * dataJ[4, c] + bz * dataJ[5, c]
             out[k, c] = nj * (mb - ma) + vb * mb - va * ma
+
+
+# ------------------------------------------------------------------------------------------
+# the prioritised closed loop and the non-symmetric LCP (control.step._GeneralLoop,
+# constraints.stage: the numpy path computes the same, see the docstrings there)
+# ------------------------------------------------------------------------------------------
+@njit(cache=True)
+def _chol_lower(A, Lc):
+    """A = Lc Lcᵀ (lower, in Lc); False when a pivot is not > 0."""
+    n = A.shape[0]
+    for j in range(n):
+        s = A[j, j]
+        for k in range(j):
+            s -= Lc[j, k] * Lc[j, k]
+        if not s > 0.0:
+            return False
+        d = np.sqrt(s)
+        Lc[j, j] = d
+        for i in range(j + 1, n):
+            t = A[i, j]
+            for k in range(j):
+                t -= Lc[i, k] * Lc[j, k]
+            Lc[i, j] = t / d
+        for i in range(j):
+            Lc[i, j] = 0.0
+    return True
+
+
+@njit(cache=True)
+def _chol_solve_cols(Lc, X):
+    """X ← (Lc Lcᵀ)⁻¹ X column by column (Lc lower)."""
+    n, k = X.shape
+    for c in range(k):
+        for i in range(n):
+            s = X[i, c]
+            for j in range(i):
+                s -= Lc[i, j] * X[j, c]
+            X[i, c] = s / Lc[i, i]
+        for i in range(n - 1, -1, -1):
+            s = X[i, c]
+            for j in range(i + 1, n):
+                s -= Lc[j, i] * X[j, c]
+            X[i, c] = s / Lc[i, i]
+
+
+@njit(cache=True)
+def _task_factor(Ja, Lba, dynamic, damping, Y, Lc):
+    """Y = B_a⁻¹ Jaᵀ (``dynamic``) or Jaᵀ, and the lower Cholesky factor Lc of
+    ``A + ε² s I``, A = Ja Y (symmetrised when dynamic), s = tr(A)/m (1 when A = 0); damping 0:
+    of A itself, refused below diag(Lc) ≤ 1e-7 √s.  False when not positive definite."""
+    m = Ja.shape[0]
+    Y[:, :] = Ja.T
+    if dynamic:
+        _chol_solve_cols(Lba, Y)
+    A = Ja @ Y
+    if dynamic:
+        A = 0.5 * (A + A.T)
+    s = 0.0
+    for i in range(m):
+        s += A[i, i]
+    s /= m
+    if not s > 1e-300:
+        s = 1.0
+    if damping > 0:
+        for i in range(m):
+            A[i, i] += damping * s
+        return _chol_lower(A, Lc)
+    if not _chol_lower(A, Lc):
+        return False
+    dmin = Lc[0, 0]
+    for i in range(m):
+        dmin = min(dmin, Lc[i, i])
+    return dmin > 1e-7 * np.sqrt(s)
+
+
+@njit(cache=True)
+def prioritized_torque_map(J, rows, ptr, Lba, dynamic, damping, T):
+    """T (nv × M), the torque per unit port wrench of a strict priority (eq. 2):
+    ``T[:, i] = Π_prev(k)ᵀ J_iᵀ`` for the rows i of level k, Π_prev(k) the projector of the
+    stacked rows of the levels before k (``rows[ptr[k]:ptr[k+1]]`` lists level k's rows of J):
+    ``Πᵀ G = G − Jaᵀ Λ (Ja B_a⁻¹ G)``, Λ = (Ja B_a⁻¹ Jaᵀ + ε² s I)⁻¹ (``dynamic``; ``pinv``:
+    B_a → I).  ``Lba``: lower Cholesky factor of B_a.  Returns False when a task matrix is not
+    positive definite (the numpy path names the ports)."""
+    nlev = ptr.size - 1
+    for r in rows[ptr[0] : ptr[1]]:
+        T[:, r] = J[r]
+    for k in range(1, nlev):
+        prev = rows[: ptr[k]]
+        own = rows[ptr[k] : ptr[k + 1]]
+        Ja = np.ascontiguousarray(J[prev])
+        ma = prev.size
+        Y = np.empty((J.shape[1], ma))
+        Lc = np.zeros((ma, ma))
+        if not _task_factor(Ja, Lba, dynamic, damping, Y, Lc):
+            return False
+        G = np.ascontiguousarray(J[own].T)  # nv × m_k
+        Z = Y.T @ G  # Ja B_a⁻¹ G
+        _chol_solve_cols(Lc, Z)
+        G -= Ja.T @ Z
+        for c in range(own.size):
+            T[:, own[c]] = G[:, c]
+    return True
+
+
+@njit(cache=True)
+def general_operator(T, J, Bc, KB, er, B_a, L, rhs):
+    """``L = B_a + T (B_c J)`` and ``rhs = T ([K B_c] [e; r])`` (the closed loop of a
+    non-symmetric architecture, control.step._GeneralLoop)."""
+    L[:, :] = B_a + T @ (Bc @ J)
+    rhs[:] = T @ (KB @ er)
+
+
+@njit(cache=True)
+def lu_solve_cols(lu, piv, Bm, X):
+    """X (n × m) solving ``L X = Bm`` from LAPACK getrf's combined factor ``lu`` of L and its
+    0-based row interchanges ``piv`` (what getrs computes)."""
+    n, m = Bm.shape
+    X[:, :] = Bm
+    for i in range(n):
+        p = piv[i]
+        if p != i:
+            for c in range(m):
+                t = X[i, c]
+                X[i, c] = X[p, c]
+                X[p, c] = t
+    for c in range(m):
+        for i in range(n):
+            s = X[i, c]
+            for j in range(i):
+                s -= lu[i, j] * X[j, c]
+            X[i, c] = s
+        for i in range(n - 1, -1, -1):
+            s = X[i, c]
+            for j in range(i + 1, n):
+                s -= lu[i, j] * X[j, c]
+            X[i, c] = s / lu[i, i]
+
+
+@njit(cache=True)
+def _gauss_solve(A, x):
+    """x ← A⁻¹ x by Gaussian elimination with partial pivoting (A overwritten); False on a
+    zero pivot."""
+    k = A.shape[0]
+    for j in range(k):
+        p = j
+        for i in range(j + 1, k):
+            if abs(A[i, j]) > abs(A[p, j]):
+                p = i
+        if A[p, j] == 0.0:
+            return False
+        if p != j:
+            for b in range(k):
+                t = A[j, b]
+                A[j, b] = A[p, b]
+                A[p, b] = t
+            t = x[j]
+            x[j] = x[p]
+            x[p] = t
+        for i in range(j + 1, k):
+            f = A[i, j] / A[j, j]
+            for b in range(j, k):
+                A[i, b] -= f * A[j, b]
+            x[i] -= f * x[j]
+    for i in range(k - 1, -1, -1):
+        s = x[i]
+        for b in range(i + 1, k):
+            s -= A[i, b] * x[b]
+        x[i] = s / A[i, i]
+    return True
+
+
+@njit(cache=True)
+def _basis_solve(D, c, F, lam):
+    """λ_F = −D_FF⁻¹ c_F, λ_G = 0 (partial-pivoting LU); False when D_FF is singular or the
+    answer not finite."""
+    idx = np.flatnonzero(F)
+    k = idx.size
+    lam[:] = 0.0
+    if k == 0:
+        return True
+    A = np.empty((k, k))
+    x = np.empty(k)
+    for a in range(k):
+        x[a] = -c[idx[a]]
+        for b in range(k):
+            A[a, b] = D[idx[a], idx[b]]
+    if not _gauss_solve(A, x):
+        return False
+    for a in range(k):
+        if not np.isfinite(x[a]):
+            return False
+        lam[idx[a]] = x[a]
+    return True
+
+
+@njit(cache=True)
+def _infeasible_set(D, c, F, lam, tol, bad):
+    """bad_i: λ_i < −tol·max|λ| on F, or w_i < −tol·max|c| off F; returns their count."""
+    m = c.size
+    lmax = 1e-300
+    cmax = 1e-300
+    for i in range(m):
+        lmax = max(lmax, abs(lam[i]))
+        cmax = max(cmax, abs(c[i]))
+    n = 0
+    for i in range(m):
+        if F[i]:
+            bad[i] = lam[i] < -tol * lmax
+        else:
+            w = c[i]
+            for j in range(m):
+                w += D[i, j] * lam[j]
+            bad[i] = w < -tol * cmax
+        if bad[i]:
+            n += 1
+    return n
+
+
+@njit(cache=True)
+def lcp_bpp(D, c, F0, max_iter, tol, lam):
+    """Block principal pivoting of ``0 ≤ λ ⟂ Dλ + c ≥ 0`` from the basis F0 (the rule of
+    constraints.lcp._bpp: block exchanges while the number of infeasible indices decreases, 3
+    more that do not, then Murty's single pivots on the last one).  Returns the iterations
+    (> 0: λ ≥ 0 in ``lam``; < 0: −iterations, singular D_FF or the iteration limit)."""
+    m = c.size
+    F = F0.copy()
+    bad = np.zeros(m, dtype=np.bool_)
+    best = m + 1
+    tries = 3
+    for it in range(1, max_iter + 1):
+        if not _basis_solve(D, c, F, lam):
+            return -it
+        n_bad = _infeasible_set(D, c, F, lam, tol, bad)
+        if n_bad == 0:
+            for i in range(m):
+                lam[i] = max(lam[i], 0.0)
+            return it
+        if n_bad < best or tries > 0:
+            if n_bad < best:
+                best, tries = n_bad, 3
+            else:
+                tries -= 1
+            for i in range(m):
+                F[i] = F[i] != bad[i]
+        else:
+            k = np.flatnonzero(bad)[-1]
+            F[k] = not F[k]
+    return -max_iter
+
+
+@njit(cache=True)
+def lcp_residuals(D, c, lam, w):
+    """w = Dλ + c; returns (scaled violation, scaled complementarity) as
+    constraints.lcp.lcp_residuals."""
+    m = c.size
+    nD = 1e-300
+    for i in range(m):
+        s = c[i]
+        for j in range(m):
+            s += D[i, j] * lam[j]
+            nD = max(nD, abs(D[i, j]))
+        w[i] = s
+    if m == 0:
+        return 0.0, 0.0
+    cmax = 0.0
+    lmax = 0.0
+    lmin = lam[0]
+    wmin = w[0]
+    for i in range(m):
+        cmax = max(cmax, abs(c[i]))
+        lmax = max(lmax, abs(lam[i]))
+        lmin = min(lmin, lam[i])
+        wmin = min(wmin, w[i])
+    s_w = max(cmax, nD * lmax, 1e-300)
+    s_l = max(lmax, s_w / nD, 1e-300)
+    viol = max(0.0, -lmin / s_l, -wmin / s_w)
+    comp = 0.0
+    for i in range(m):
+        comp = max(comp, min(abs(lam[i]) / s_l, abs(w[i]) / s_w))
+    return viol, comp
+
+
+@njit(cache=True)
+def _free_slack(J, phi, v_free, h, gamma, b, s):
+    """b = −φ̃/h (φ̃ = γφ where φ < 0), s = J v_f − b (as ConstraintStage.lower_bounds)."""
+    m, nv = J.shape
+    for a in range(m):
+        p = phi[a]
+        pt = gamma * p if p < 0.0 else p
+        b[a] = -pt / h
+        t = 0.0
+        for i in range(nv):
+            t += J[a, i] * v_free[i]
+        s[a] = t - b[a]
+
+
+@njit(cache=True)
+def _lcp_outcome(L, J, phi, v_free, b, lam, v, active_tol, slack, active, res):
+    """The solution's diagnostics from (v, λ): slack = J v − b, active = slack ≤ active_tol;
+    res = (complementarity max|min(λ, slack)|, power λᵀJv, injected power (rows with φ < 0),
+    primal max(0, −min slack), dual max|L(v − v_f) − Jᵀλ|)."""
+    m, nv = J.shape
+    comp = 0.0
+    power = 0.0
+    inj = 0.0
+    smin = 0.0
+    for a in range(m):
+        jv = 0.0
+        for i in range(nv):
+            jv += J[a, i] * v[i]
+        slack[a] = jv - b[a]
+        active[a] = slack[a] <= active_tol
+        comp = max(comp, abs(min(lam[a], slack[a])))
+        power += lam[a] * jv
+        if phi[a] < 0.0:
+            inj += lam[a] * jv
+        smin = min(smin, slack[a])
+    dv = v - v_free
+    r = L @ dv - J.T @ lam
+    dual = 0.0
+    for i in range(nv):
+        dual = max(dual, abs(r[i]))
+    res[0] = comp
+    res[1] = power
+    res[2] = inj
+    res[3] = max(0.0, -smin)
+    res[4] = dual
+
+
+@njit(cache=True)
+def nonsymmetric_lcp(
+    lu, piv, L, J, phi, v_free, h, gamma, fast_tol, guess, max_iter, tol, active_tol, out
+):
+    """The constraint stage's step for a non-symmetric closed loop ``L v = L v_f + J_cᵀλ``
+    (constraints.stage.ConstraintStage._solve_nonsymmetric, the same steps): b and the free
+    slack s_f; X = L⁻¹J_cᵀ from L's LU (``lu``, ``piv``), D = J_c X; the LCP
+    ``0 ≤ λ ⟂ Dλ + s_f ≥ 0`` by block pivoting from ``guess`` (:func:`lcp_bpp`), verified
+    (:func:`lcp_residuals` ≤ tol); v = v_f + Xλ and the diagnostics (:func:`_lcp_outcome`).
+
+    ``out`` = (b, s_f, λ, w (m,), v (nv,), slack (m,), active (m,), res (5,), info (3,)):
+    info = (block-pivoting iterations, violation, complementarity of the LCP); ``guess``: the
+    rows expected active (none: the rows with s_f < 0).  Returns 0 (the
+    free step: every s_f ≥ −fast_tol; only b, s_f set), 1 (solved) or 2 (not solved here: the
+    numpy path with Lemke's fallback decides)."""
+    b, s, lam, w, v, slack, active, res, info = out
+    m, nv = J.shape
+    _free_slack(J, phi, v_free, h, gamma, b, s)
+    free = True
+    for a in range(m):
+        if not s[a] >= -fast_tol:
+            free = False
+    if m == 0 or free:
+        return 0
+    X = np.empty((nv, m))
+    lu_solve_cols(lu, piv, J.T, X)
+    D = J @ X
+    if not guess.any():  # no previous active row: the rows with s_f < 0 (solve_lcp's default)
+        guess = s < 0.0
+    it = lcp_bpp(D, s, guess, max_iter, tol, lam)
+    if it <= 0:
+        return 2
+    viol, comp = lcp_residuals(D, s, lam, w)
+    if not (viol <= tol and comp <= tol):
+        return 2
+    info[0] = it
+    info[1] = viol
+    info[2] = comp
+    v[:] = v_free + X @ lam
+    _lcp_outcome(L, J, phi, v_free, b, lam, v, active_tol, slack, active, res)
+    return 1

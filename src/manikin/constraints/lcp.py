@@ -138,6 +138,24 @@ def _bpp(D, c, F, max_iter, tol):
     return None, max_iter
 
 
+def _bpp_compiled(D, c, F, max_iter, tol):
+    """:func:`_bpp` in numba: (lam, iterations) or (None, iterations)."""
+    from manikin._kernels.step import lcp_bpp
+
+    lam = np.empty(c.size)
+    it = int(lcp_bpp(D, c, F, max_iter, tol, lam))
+    return (lam, it) if it > 0 else (None, -it)
+
+
+def _residuals_compiled(D, c, lam):
+    """:func:`lcp_residuals` in numba."""
+    from manikin._kernels.step import lcp_residuals as _kernel
+
+    w = np.empty(c.size)
+    viol, comp = _kernel(D, c, lam, w)
+    return w, float(viol), float(comp)
+
+
 def lemke(
     D: np.ndarray, c: np.ndarray, max_iter: int | None = None
 ) -> tuple[np.ndarray | None, int, str]:
@@ -192,21 +210,24 @@ def solve_lcp(
     guess: np.ndarray | None = None,
     tol: float = 1e-9,
     max_iter: int | None = None,
+    compiled: bool = False,
 ) -> LCPResult:
     """Solve ``0 ≤ λ ⟂ Dλ + c ≥ 0`` (module doc): block principal pivoting from ``guess``
     (bool (m,), rows expected with λ > 0; default: rows with c < 0), Lemke as fallback, the
-    answer verified to ``tol`` (scaled)."""
+    answer verified to ``tol`` (scaled).  ``compiled``: the block pivoting and the
+    verification in numba (:mod:`manikin._kernels.step`; the same rule, equal to round-off;
+    needs numba)."""
     D, c = _check(D, c)
     m = c.size
     if m == 0:
         return LCPResult(np.zeros(0), np.zeros(0), True, "empty", 0, 0.0, 0.0)
     F0 = (c < 0.0) if guess is None else np.asarray(guess, dtype=bool).reshape(m).copy()
     max_iter = 10 * (m + 1) if max_iter is None else int(max_iter)
-    lam, it = _bpp(D, c, F0, max_iter, tol)
+    lam, it = _bpp_compiled(D, c, F0, max_iter, tol) if compiled else _bpp(D, c, F0, max_iter, tol)
     method = "guess" if it == 1 else "bpp"
     reason = ""
     if lam is not None:
-        w, viol, comp = lcp_residuals(D, c, lam)
+        w, viol, comp = _residuals_compiled(D, c, lam) if compiled else lcp_residuals(D, c, lam)
         if viol <= tol and comp <= tol:
             return LCPResult(lam, w, True, method, it, viol, comp)
         reason = f"block pivoting ended with residuals {viol:.2e}/{comp:.2e}"

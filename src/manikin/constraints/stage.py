@@ -1091,16 +1091,26 @@ class ConstraintStage:
         from manikin.constraints.lcp import solve_lcp
 
         rows = self._rows(problem.q, problem.v_free, problem.h, data)
+        factor = problem.factor
+        if factor is not None and factor[0] == "lu" and len(factor) > 3 and factor[3]:
+            sol = self._solve_nonsymmetric_compiled(rows, problem, t0)
+            if sol is not None:
+                return sol
         b = self.lower_bounds(rows.phi, problem.h)
         s_free = rows.J @ problem.v_free - b
         if rows.m == 0 or (s_free >= -self.fast_path_tol).all():
             return self._solve_rows(rows, problem, None, t0, b)  # the free step, no LCP
         factor = problem.factor
         lu = factor[1:3] if factor is not None and factor[0] == "lu" else lu_factor(problem.metric)
-        X = lu_solve(lu, rows.J.T, check_finite=False)  # L⁻¹ J_cᵀ (rows checked finite)
+        compiled = factor is not None and factor[0] == "lu" and len(factor) > 3 and factor[3]
+        if compiled:  # the step's compiled path: getrs and the block pivoting in numba
+            X = np.empty((self.nv, rows.m))
+            _compiled().lu_solve_cols(lu[0], lu[1], rows.J.T, X)
+        else:
+            X = lu_solve(lu, rows.J.T, check_finite=False)  # L⁻¹ J_cᵀ (rows checked finite)
         D = rows.J @ X
         guess = np.array([nm in self._active_names for nm in rows.names], dtype=bool)
-        res = solve_lcp(D, s_free, guess=guess if guess.any() else None)
+        res = solve_lcp(D, s_free, guess=guess if guess.any() else None, compiled=compiled)
         self.n_solves += 1
         conflicts: list[list[str]] = []
         if res.solved:
@@ -1110,6 +1120,55 @@ class ConstraintStage:
         else:
             v, lam, status, conflicts = self._lcp_failure(res, D, problem, rows, b)
         return self._lcp_solution(rows, problem, v, lam, b, status, conflicts, res, t0)
+
+    def _solve_nonsymmetric_compiled(
+        self, rows: ConstraintRows, problem: ConstraintProblem, t0: float
+    ) -> ConstraintSolution | None:
+        """:meth:`_solve_nonsymmetric` in one compiled call (the step's LU of L, block
+        pivoting from the previous active rows, verification, diagnostics:
+        :func:`manikin._kernels.step.nonsymmetric_lcp`); None when the numpy path must decide
+        (the free step, an LCP the block pivoting does not solve: Lemke, the failure report)."""
+        m, nv = rows.m, self.nv
+        names = rows.names
+        active_names = self._active_names
+        guess = np.fromiter((nm in active_names for nm in names), bool, m)  # none: s_f < 0
+        out = (
+            np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty(nv), np.empty(m),
+            np.empty(m, dtype=bool), np.zeros(5), np.zeros(3),
+        )  # fmt: skip
+        code = _compiled().nonsymmetric_lcp(
+            problem.factor[1], problem.factor[2], problem.metric, rows.J, rows.phi,
+            problem.v_free, problem.h, self.stabilisation, self.fast_path_tol, guess,
+            10 * (m + 1), 1e-9, self.qp.active_tol, out,
+        )  # fmt: skip
+        if code != 1:
+            return None
+        b, s_free, lam, _w, v, slack, active, res, info = out
+        self.n_solves += 1
+        self._active_names = {nm for nm, a in zip(names, lam > 0.0, strict=True) if a}
+        it = int(info[0])
+        return ConstraintSolution(
+            v=v,
+            lam=lam,
+            J_c=rows.J,
+            phi=rows.phi,
+            names=names,
+            active=active,
+            complementarity=float(res[0]),
+            status="optimal",
+            iterations=it,
+            solve_time_s=_perf_counter() - t0,
+            solved_qp=True,
+            min_distance=rows.min_distance,
+            rhs=b,
+            power=float(res[1]),
+            injected_power=float(res[2]),
+            primal_residual=float(res[3]),
+            dual_residual=float(res[4]),
+            solver=f"lcp:{'guess' if it == 1 else 'bpp'}",
+            t=problem.t,
+            conflicts=[],
+        )
 
     def _lcp_solution(self, rows, problem, v, lam, b, status, conflicts, res, t0):
         """The :class:`ConstraintSolution` of an LCP answer, residuals recomputed from (v, λ)."""

@@ -43,6 +43,7 @@ from manikin.control.plant import (
 )
 from manikin.errors import (
     InvalidInputError,
+    ManikinError,
     ShapeError,
     SingularClosedLoopError,
 )
@@ -306,6 +307,7 @@ class ControlStep:
         )
         self.solution: Any = None
         self.A: np.ndarray | None = None
+        self._evaluations = 0  # evaluate() calls: what the general loop's torque map is of
         self._problem = ConstraintProblem.trusted(
             np.zeros(pm.nq), self.v_free, self.B, h, 0.0, None, self.data
         )
@@ -378,6 +380,7 @@ class ControlStep:
 
     def evaluate(self, q: np.ndarray, t: float) -> None:
         """Kinematics once, then every port's e, J, r into the stacked arrays."""
+        self._evaluations += 1
         if self._group:
             self._refresh_pose_targets()
         update_kinematics(self.pm, self.data, q, self._com)
@@ -694,6 +697,11 @@ class _GeneralLoop:
         self.port_jacobians = [J for _, _, J, _ in step._views]
         self.zero_wrenches = [np.zeros(d) for d in step.dims]
         self.gamma_int = np.zeros(step.nv)
+        # T = B_a N (nv × M, Γ = T W) of the last closed loop of a non-symmetric architecture,
+        # and the step's evaluation it belongs to (architecture_powers reuses it)
+        self.torque_map: np.ndarray | None = None
+        self._torque_map_of = -1
+        self._compiled_map = _compiled_priority(step, architecture)
         self.coupling = None
         if guides:
             from manikin.control.guides import GuideCoupling
@@ -735,10 +743,13 @@ class _GeneralLoop:
             if self.coupling is not None:
                 L = 0.5 * (L + L.T)
             v, c = cholesky_solve(L, rhs, step._diagnose)
-            step._factor = ("upper", c)
+            # compiled step: no factor, so that a ConstraintStage takes its compiled active-set
+            # path (it factors L along the chain itself); numpy: the Cholesky factor for the QP
+            step._factor = None if step._nb is not None else ("upper", c)
         else:
             v, lu = _lu_solve(L, rhs, self.arch.name)
-            step._factor = ("lu", *lu)
+            # the 4th entry: the stage may take its compiled LCP path (accel of the step)
+            step._factor = ("lu", *lu, step._nb is not None)
         step.v_free, step.B, step._symmetric = v, L, self.symmetric
         return v, L
 
@@ -755,12 +766,36 @@ class _GeneralLoop:
         if self.symmetric:
             L, rhs = step._metric_rhs()
         else:
-            N = np.hstack(self.arch.port_maps(self.port_jacobians, step.B_a))
-            torque_per_wrench = step.B_a @ N  # nv × M: Γ = Σ_j (B_a N_j) W_j
-            L = step.B_a + torque_per_wrench @ (step.Bc @ step.J)
-            rhs = torque_per_wrench @ (step._K_and_Bc @ step._e_and_r)
+            L, rhs = self._nonsymmetric_operator()
         if self.potential is not None:
             rhs = rhs + self.gamma_int
+        return L, rhs
+
+    def _nonsymmetric_operator(self) -> tuple[np.ndarray, np.ndarray]:
+        """(L, b) of a non-symmetric architecture from its torque map T = B_a N (nv × M):
+        ``L = B_a + T B_c J``, ``b = T (K e + B_c r)``.  A strict priority on the compiled path
+        builds each level's projector once and T = Π_prevᵀ Jᵀ directly
+        (:func:`manikin._kernels.step.prioritized_torque_map`); otherwise T = B_a N from the
+        architecture's port maps."""
+        step = self.step
+        T = None
+        if self._compiled_map is not None:
+            rows, ptr, Lba, dynamic, damping = self._compiled_map
+            T = np.empty((step.nv, step.M))
+            if step._nb.prioritized_torque_map(step.J, rows, ptr, Lba, dynamic, damping, T):
+                L = np.empty((step.nv, step.nv))
+                rhs = np.empty(step.nv)
+                step._nb.general_operator(
+                    T, step.J, step.Bc, step._K_and_Bc, step._e_and_r, step.B_a, L, rhs
+                )
+            else:  # a singular task matrix: the numpy path names the ports
+                T = None
+        if T is None:
+            N = np.hstack(self.arch.port_maps(self.port_jacobians, step.B_a))
+            T = step.B_a @ N  # nv × M: Γ = Σ_j (B_a N_j) W_j
+            L = step.B_a + T @ (step.Bc @ step.J)
+            rhs = T @ (step._K_and_Bc @ step._e_and_r)
+        self.torque_map, self._torque_map_of = T, step._evaluations
         return L, rhs
 
     def rkmk4_guided(self, q, t, energies=None, powers=None):
@@ -841,14 +876,19 @@ class _GeneralLoop:
     # -- energy channels ----------------------------------------------------------------------
     def architecture_powers(self, q: np.ndarray, v: np.ndarray, W: np.ndarray) -> np.ndarray:
         """[P_arch, P_internal, U_internal] at the last evaluation and velocity v:
-        ``P_arch = Σ_i W_iᵀ J_i v − vᵀ Γ_arch(W)`` (Γ_arch from ``arch.torque``, computed
-        independently of the closed loop; 0 for the plain sum), ``P_internal = vᵀ Γ_int`` the
-        power the internal potential's channel delivers, ``U_internal = α U(q)``."""
+        ``P_arch = Σ_i W_iᵀ J_i v − vᵀ Γ_arch(W)`` (0 for the plain sum), ``P_internal = vᵀ
+        Γ_int`` the power the internal potential's channel delivers, ``U_internal = α U(q)``.
+        Γ_arch = T W with the torque map T of this evaluation's closed loop for a non-symmetric
+        architecture (its projectors are built once per step), else from ``arch.torque``
+        (tests/test_one_step.py checks T W against ``arch.torque``)."""
         step = self.step
         p_arch = 0.0
         if step.M:
-            Ws = [W[a:b] for a, b in zip(step.offsets[:-1], step.offsets[1:], strict=True)]
-            tau = self.arch.torque(self.port_jacobians, Ws, step.B_a)
+            if self.torque_map is not None and self._torque_map_of == step._evaluations:
+                tau = self.torque_map @ W
+            else:
+                Ws = [W[a:b] for a, b in zip(step.offsets[:-1], step.offsets[1:], strict=True)]
+                tau = self.arch.torque(self.port_jacobians, Ws, step.B_a)
             p_arch = float(W @ (step.J @ v)) - float(v @ tau)
         p_int, u_int = 0.0, 0.0
         if self.potential is not None:
@@ -899,6 +939,28 @@ def _check_general_combination(step, architecture, potential, guides) -> None:
                 "manikin.constraints.stage.ConstraintStage (the LCP of solve_problem), not "
                 f"{type(step.constraints).__name__}."
             )
+
+
+def _compiled_priority(step: ControlStep, architecture: Any) -> tuple | None:
+    """The compiled torque map's inputs for a strict priority (:class:`Prioritized`, exact
+    type) on a step with numba and ports: (J's rows level by level, the levels' offsets in
+    them, B_a's lower Cholesky factor, dynamic projector?, damping), or None (numpy path; also
+    when the levels or B_a are invalid: the numpy path raises the named error at the step)."""
+    from manikin.control.architectures import Prioritized, _check_levels
+
+    if step._nb is None or type(architecture) is not Prioritized or not step.M:
+        return None
+    try:
+        levels = _check_levels(architecture.levels, len(step.ports))
+        architecture._metric(step.B_a, step.nv)  # B_a symmetric positive definite
+    except ManikinError:
+        return None
+    off = step.offsets
+    rows = [r for lvl in levels for i in lvl for r in range(int(off[i]), int(off[i + 1]))]
+    ptr = np.cumsum([0] + [int(sum(off[i + 1] - off[i] for i in lvl)) for lvl in levels])
+    Lba = np.linalg.cholesky(step.B_a)
+    dynamic = architecture.projector == "dynamic"
+    return (np.array(rows, np.int64), ptr.astype(np.int64), Lba, dynamic, architecture.damping)
 
 
 def _lu_solve(L: np.ndarray, rhs: np.ndarray, what: str) -> tuple[np.ndarray, tuple]:

@@ -37,6 +37,7 @@ shapes, non-rotation matrices).
 
 from __future__ import annotations
 
+from bisect import bisect_right
 from collections.abc import Sequence
 from typing import Any, Protocol
 
@@ -116,6 +117,8 @@ class PoseTrajectory:
             )
         self.interpolation = interpolation
         self.times = t
+        self._tlist = t.tolist()  # Python floats: the segment search touches no array
+        self._k = 0  # the segment of the last call (the next call is most often in it)
         self.poses = [as_pose(f"pose {k}", p) for k, p in enumerate(poses)]
         self._xi = [
             pin.log6(self.poses[k].actInv(self.poses[k + 1])).vector for k in range(t.size - 1)
@@ -124,12 +127,14 @@ class PoseTrajectory:
     def _locate(self, t: float) -> tuple[int, float, float, float]:
         if not np.isfinite(t):
             raise InvalidInputError(f"time t = {t!r} must be finite.")
-        ts = self.times
-        if t <= ts[0] or ts.size == 1:
+        ts = self._tlist
+        if t <= ts[0] or len(ts) == 1:
             return 0, 0.0, 0.0, 1.0
         if t >= ts[-1]:
-            return ts.size - 2, 1.0, 0.0, 1.0
-        k = int(np.searchsorted(ts, t, side="right") - 1)
+            return len(ts) - 2, 1.0, 0.0, 1.0
+        k = self._k  # the last call's segment, else a bisection: O(1) amortised along time
+        if not (ts[k] <= t < ts[k + 1]):
+            k = self._k = bisect_right(ts, t) - 1
         dt = ts[k + 1] - ts[k]
         tau = (t - ts[k]) / dt
         if self.interpolation == "linear":
@@ -193,14 +198,20 @@ class Tremor:
         amps = (_amp("amplitude_m", amplitude_m), _amp("amplitude_rad", amplitude_rad))
         # E|Σ a_j d_j sin(.)|² ≈ Σ a_j² / 2 for independent phases → a_j = A √(2/n)
         self.vec = np.stack([dirs[i] * amps[i] * np.sqrt(2.0 / n) for i in range(2)])
+        self._w = 2 * np.pi * self.freq  # angular frequencies [rad/s]
 
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(δ(t), δ̇(t))."""
-        w = 2 * np.pi * self.freq
+        w, vec = self._w, self.vec
         arg = w * t + self.phase
         s, c = np.sin(arg), np.cos(arg)
-        d = np.concatenate([s[0] @ self.vec[0], s[1] @ self.vec[1]])
-        dd = np.concatenate([(w[0] * c[0]) @ self.vec[0], (w[1] * c[1]) @ self.vec[1]])
+        c *= w
+        d = np.empty(6)
+        dd = np.empty(6)
+        d[:3] = s[0] @ vec[0]
+        d[3:] = s[1] @ vec[1]
+        dd[:3] = c[0] @ vec[0]
+        dd[3:] = c[1] @ vec[1]
         return d, dd
 
 
@@ -248,6 +259,39 @@ class Drift:
         self.t_end = t[-1]
         self._spline = CubicSpline(t, x, axis=0)
         self._dspline = self._spline.derivative()
+        # the pieces, evaluated here as scipy's PPoly does (same operations, same order), with
+        # the last call's segment kept: O(1) per call along time, no array search
+        self._breaks = self._spline.x.tolist()
+        self._c = np.ascontiguousarray(np.moveaxis(self._spline.c, 1, 0))  # (pieces, 4, 6)
+        self._dc = np.ascontiguousarray(np.moveaxis(self._dspline.c, 1, 0))  # (pieces, 3, 6)
+        self._k = 0
+
+    def _piece(self, t: float) -> tuple[int, float]:
+        """(i, t − x_i): the spline piece at t (x_i ≤ t < x_i+1; the last piece at the last
+        breakpoint and beyond, the first before the first), like scipy's interval search."""
+        x = self._breaks
+        k = self._k
+        if not (x[k] <= t < x[k + 1]):
+            k = min(max(bisect_right(x, t) - 1, 0), len(x) - 2)
+            self._k = k
+        return k, t - x[k]
+
+    def _values(self, t: float, derivative: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """The spline (and its derivative) at t: Σ_k c_k (t − x_i)^(3−k), summed from the
+        constant term up with the powers built by repeated products (as scipy's PPoly)."""
+        k, s = self._piece(t)
+        c = self._c[k]
+        s2 = s * s
+        s3 = s2 * s
+        d = c[3] + c[2] * s
+        d += c[1] * s2
+        d += c[0] * s3
+        if not derivative:
+            return d, None
+        dc = self._dc[k]
+        dd = dc[2] + dc[1] * s
+        dd += dc[0] * s2
+        return d, dd
 
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(δ(t), δ̇(t)), multiplied by a smooth ramp from ``start`` to ``start + 0.2`` s."""
@@ -255,8 +299,9 @@ class Drift:
         if u <= 0.0:
             return np.zeros(6), np.zeros(6)
         tc = min(t, self.t_end)
-        d = self._spline(tc)
-        dd = self._dspline(tc) if t < self.t_end else np.zeros(6)
+        d, dd = self._values(tc, t < self.t_end)
+        if dd is None:
+            dd = np.zeros(6)
         if u < 1.0:
             w, dw = _min_jerk(u)
             return w * d, w * dd + (dw / 0.2) * d
@@ -278,6 +323,7 @@ class ScriptedOperator:
             if not callable(p):
                 raise InvalidInputError(f"perturbation {p!r} is not callable (t -> (δ, δ̇)).")
         self.perturbations = list(perturbations)
+        self._last: tuple | None = None  # (t, δ, δ̇, exp6(δ)) of the last time asked
 
     @classmethod
     def human(
@@ -301,22 +347,28 @@ class ScriptedOperator:
             ],
         )
 
-    def _delta(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+    def _delta(self, t: float) -> tuple[np.ndarray, np.ndarray, pin.SE3]:
+        """(δ(t), δ̇(t), exp6(δ(t))), kept for the last t asked (pose and twist at one time
+        share them)."""
+        last = self._last
+        if last is not None and last[0] == t:
+            return last[1], last[2], last[3]
         d, dd = np.zeros(6), np.zeros(6)
         for p in self.perturbations:
             a, b = p(t)
             d += a
             dd += b
-        return d, dd
+        E = pin.exp6(d)
+        self._last = (t, d, dd, E)
+        return d, dd, E
 
     def pose(self, t: float) -> pin.SE3:
         """X(t) = X_b(t) exp6(δ(t))."""
-        return self.base.pose(t) * pin.exp6(self._delta(float(t))[0])
+        return self.base.pose(t) * self._delta(float(t))[2]
 
     def body_twist(self, t: float) -> np.ndarray:
         """V = Ad(exp6(δ)⁻¹) V_b + Jexp6(δ) δ̇."""
-        d, dd = self._delta(float(t))
-        E = pin.exp6(d)
+        d, dd, E = self._delta(float(t))
         return E.actInv(pin.Motion(self.base.body_twist(t))).vector + pin.Jexp6(d) @ dd
 
     def velocity(self, t: float) -> np.ndarray:
