@@ -64,11 +64,12 @@ try:
     from manikin.ports.frame_ports import Pose6D
     from manikin.scene.description import load_scene
 except ImportError:  # a tree before the package layout (--legacy-src, --only guided-self)
-    from manikin.constraints import ConstraintStage, Contacts  # type: ignore[no-redef]
     from manikin.models import Model, load_model, load_urdf  # type: ignore[no-redef]
+    from manikin.simulation import ControlStep  # type: ignore[no-redef]
+
+    from manikin.constraints import ConstraintStage, Contacts  # type: ignore[no-redef]
     from manikin.ports import Pose6D  # type: ignore[no-redef]
     from manikin.scene import load_scene  # type: ignore[no-redef]
-    from manikin.simulation import ControlStep  # type: ignore[no-redef]
 
 DT = 1e-3
 MANIKIN_FRAMES = ("left_palm", "right_palm", "left_foot", "right_foot")
@@ -748,58 +749,151 @@ def _drill_module():
     return mod
 
 
-def guided_drill_times(steps: int, warmup_s: float = 0.6) -> dict:
-    """Per-step time [µs] of the drill-and-lamp run's guided step (``GuidedStep.solve`` +
-    ``advance``: manikin posture port, both guides engaged, joint limits + hand/forearm–wall
-    contacts + the drill-tip row), from ``warmup_s`` of simulated time on (the guides engage
-    at 0.5 s).  Runs on whatever ``manikin`` is importable (so also on an older tree)."""
+class _GuidedStepper:
+    """The drill-and-lamp run's guided step (``GuidedStep.solve`` + ``advance``: manikin posture
+    port, both guides engaged at 0.5 s, joint limits + hand/forearm–wall contacts + the
+    drill-tip row) on the experiment module ``mod`` and its package's ``GuidedStep``."""
+
+    def __init__(self, mod, GuidedStep, FirstOrderPlant, duration: float) -> None:
+        setup = mod.build(1, duration, 0.5)
+        captured: dict = {}
+
+        def fake_simulate_guided(model_, ports, guides, **kw):
+            captured.update(ports=ports, guides=guides, kw=kw)
+            raise _Captured
+
+        real = mod.simulate_guided
+        mod.simulate_guided = fake_simulate_guided
+        try:
+            mod.run(setup, True, 1.0, DT, 0.5)
+        except _Captured:
+            pass
+        finally:
+            mod.simulate_guided = real
+        ports, self.guides, kw = captured["ports"], captured["guides"], captured["kw"]
+        self.model = setup["model"]
+        self.step = GuidedStep(
+            self.model,
+            ports,
+            self.guides,
+            dt=DT,
+            plant=FirstOrderPlant(B_a=0.1),
+            constraints=kw["constraints"],
+        )
+        self.q = np.array(kw["q0"], dtype=float)
+        self.t = 0.0
+        self.engaged = False
+
+    def __call__(self) -> int:
+        """One step; its time [ns] (the engage events outside the timed region)."""
+        if not self.engaged and self.t >= 0.5 - 1e-12:
+            for g in self.guides:
+                g.engage()
+            self.engaged = True
+        t0 = time.perf_counter_ns()
+        out = self.step.solve(self.q, self.t)
+        self.q = self.step.advance(self.q, out)
+        dt_ns = time.perf_counter_ns() - t0
+        self.t += DT
+        return dt_ns
+
+
+def _this_guided_stepper(duration: float) -> _GuidedStepper:
     try:
         from manikin.control.guides import GuidedStep
         from manikin.control.plant import FirstOrderPlant
     except ImportError:  # a tree before the package layout
         from manikin.guides import GuidedStep  # type: ignore[no-redef]
         from manikin.plant import FirstOrderPlant  # type: ignore[no-redef]
+    return _GuidedStepper(_drill_module(), GuidedStep, FirstOrderPlant, duration)
 
-    mod = _drill_module()
-    setup = mod.build(1, warmup_s + steps * DT + 0.1, 0.5)
-    model = setup["model"]
-    captured: dict = {}
 
-    def fake_simulate_guided(model_, ports, guides, **kw):
-        captured.update(ports=ports, guides=guides, kw=kw)
-        raise _Captured
+def guided_drill_times(steps: int, warmup_s: float = 0.6) -> dict:
+    """Per-step time [µs] of the drill-and-lamp run's guided step (:class:`_GuidedStepper`) from
+    ``warmup_s`` of simulated time on.  Runs on whatever ``manikin`` is importable (so also on
+    an older tree)."""
+    run = _this_guided_stepper(warmup_s + steps * DT + 0.1)
+    for _ in range(int(round(warmup_s / DT))):
+        run()
+    ns = np.array([run() for _ in range(steps)], dtype=np.int64)
+    return {"case": "drill guided step", "nv": int(run.model.nv), **_stats(ns)}
 
-    real = mod.simulate_guided
-    mod.simulate_guided = fake_simulate_guided
-    try:
-        mod.run(setup, True, 1.0, DT, 0.5)
-    except _Captured:
-        pass
-    finally:
-        mod.simulate_guided = real
-    ports, guides, kw = captured["ports"], captured["guides"], captured["kw"]
-    step = GuidedStep(
-        model, ports, guides, dt=DT, plant=FirstOrderPlant(B_a=0.1), constraints=kw["constraints"]
+
+def _legacy_alias(legacy_src: str, tmp: Path) -> Path:
+    """A copy of an older tree's ``manikin`` package renamed ``manikin_legacy`` (its absolute
+    imports rewritten) under ``tmp/src``, beside links to the tree's other top-level folders
+    (robots, analyses, …), so that both trees run in one process; returns ``tmp/src``."""
+    import re
+    import shutil
+
+    root = Path(legacy_src).resolve().parent
+    src = tmp / "src"
+    shutil.copytree(root / "src" / "manikin", src / "manikin_legacy")
+    for f in (src / "manikin_legacy").rglob("*.py"):
+        text = f.read_text()
+        text = re.sub(r"\bfrom manikin([. ])", r"from manikin_legacy\1", text)
+        text = re.sub(r"\bimport manikin\b", "import manikin_legacy as manikin", text)
+        f.write_text(text)
+    for d in root.iterdir():
+        if d.is_dir() and d.name not in ("src", ".git"):
+            (tmp / d.name).symlink_to(d)
+    drill = root / "analyses" / "drill_guide.py"
+    text = re.sub(r"\bfrom manikin([. ])", r"from manikin_legacy\1", drill.read_text())
+    (src / "drill_guide_legacy.py").write_text(text)
+    return src
+
+
+def guided_interleaved(steps: int, legacy_src: str, block: int = 20) -> list[dict]:
+    """The guided drill step of this tree and of an older tree (``legacy_src``: its ``src``
+    directory, before the package layout) in ONE process, stepped in alternating blocks of
+    ``block`` steps after the same 0.6 s warm-up, so that machine load hits both alike.
+    Rows: per tree the step statistics; then the ratios old/new of the medians, p10 and of
+    the per-block medians (median over blocks)."""
+    import importlib
+
+    with tempfile.TemporaryDirectory() as td:
+        src = _legacy_alias(legacy_src, Path(td))
+        sys.path.insert(0, str(src))
+        try:
+            old_mod = importlib.import_module("drill_guide_legacy")
+            legacy = importlib.import_module("manikin_legacy.guides")
+            plant = importlib.import_module("manikin_legacy.plant")
+            duration = 0.6 + steps * DT + 0.1
+            runs = {
+                "this": _this_guided_stepper(duration),
+                "before": _GuidedStepper(
+                    old_mod, legacy.GuidedStep, plant.FirstOrderPlant, duration
+                ),
+            }
+            for _ in range(600):
+                for run in runs.values():
+                    run()
+            ns: dict[str, list[int]] = {k: [] for k in runs}
+            block_ratios = []
+            for b in range(0, steps, block):
+                meds = {}
+                for name, run in runs.items():
+                    t = [run() for _ in range(min(block, steps - b))]
+                    ns[name] += t
+                    meds[name] = float(np.median(t))
+                block_ratios.append(meds["before"] / meds["this"])
+        finally:
+            sys.path.remove(str(src))
+    rows = [
+        {"case": "drill guided step", "tree": name, "nv": 38, **_stats(np.array(v))}
+        for name, v in ns.items()
+    ]
+    new, old = rows[0], rows[1]
+    rows.append(
+        {
+            "case": "drill guided step",
+            "speedup_median": round(old["median_us"] / new["median_us"], 3),
+            "speedup_p10": round(old["p10_us"] / new["p10_us"], 3),
+            "speedup_median_of_block_ratios": round(float(np.median(block_ratios)), 3),
+            "blocks": len(block_ratios),
+        }
     )
-    q = np.array(kw["q0"], dtype=float)
-    t = 0.0
-    n_warm = int(round(warmup_s / DT))
-    engaged = False
-    ns = np.zeros(steps, dtype=np.int64)
-    clock = time.perf_counter_ns
-    for k in range(n_warm + steps):
-        if not engaged and t >= 0.5 - 1e-12:
-            for g in guides:
-                g.engage()
-            engaged = True
-        t0 = clock()
-        out = step.solve(q, t)
-        q = step.advance(q, out)
-        dt_ns = clock() - t0
-        if k >= n_warm:
-            ns[k - n_warm] = dt_ns
-        t += DT
-    return {"case": "drill guided step", "nv": int(model.nv), **_stats(ns)}
+    return rows
 
 
 class _Captured(Exception):
@@ -856,11 +950,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--warmup", type=int, default=200, help="untimed steps first")
     ap.add_argument(
         "--only",
-        choices=("all", "cases", "scaling", "breakdown", "architectures", "guided", "guided-self"),
+        choices=(
+            "all",
+            "cases",
+            "scaling",
+            "breakdown",
+            "architectures",
+            "guided",
+            "guided-self",
+            "guided-interleaved",
+        ),
         default="all",
         help="the three cases, the scaling run, both (all), the manikin step's breakdown, the "
         "plain / prioritised / placo contact case (architectures) or the guided drill step "
-        "(guided; guided-self: this tree only, one JSON row, used for --legacy-src)",
+        "(guided; guided-self: this tree only, one JSON row, used for --legacy-src; "
+        "guided-interleaved: this tree and --legacy-src in one process, alternating blocks)",
     )
     ap.add_argument(
         "--legacy-src",
@@ -884,6 +988,8 @@ def main(argv: list[str] | None = None) -> int:
         extra["architectures"] = architecture_rows(args.steps, args.rounds, args.warmup, args.seed)
     if args.only == "guided":
         extra["guided"] = guided_rows(args.steps, args.legacy_src, args.repeats)
+    if args.only == "guided-interleaved":
+        extra["guided"] = guided_interleaved(args.steps, args.legacy_src)
     if args.only == "breakdown":
         for prob in (manikin_problem(False), manikin_problem(True), arm_problem("arm")):
             parts += breakdown(prob)

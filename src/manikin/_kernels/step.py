@@ -1348,3 +1348,65 @@ def nonsymmetric_lcp(
     v[:] = v_free + X @ lam
     _lcp_outcome(L, J, phi, v_free, b, lam, v, active_tol, slack, active, res)
     return 1
+
+
+# ------------------------------------------------------------------------------------------
+# virtual mechanisms: the Schur complement of an engaged guide's block (control.guides)
+# ------------------------------------------------------------------------------------------
+@njit(cache=True)
+def _forward_rows(Lc, X):
+    """X ← Lc⁻¹ X (Lc lower triangular, X with Lc.shape[0] rows)."""
+    n, k = X.shape
+    for c in range(k):
+        for i in range(n):
+            s = X[i, c]
+            for j in range(i):
+                s -= Lc[i, j] * X[j, c]
+            X[i, c] = s / Lc[i, i]
+
+
+@njit(cache=True)
+def guide_schur(Bss, C, bs, B, b, chol):
+    """Eliminate a guide's mechanism block: chol = lower Cholesky factor of ½(B_ss + B_ssᵀ),
+    Y = chol⁻¹C, y = chol⁻¹b_s, then ``B −= YᵀY`` and ``b += Yᵀy`` (in place).  False when
+    B_ss is not positive definite (nothing changed: the numpy path raises)."""
+    S = 0.5 * (Bss + Bss.T)
+    if not _chol_lower(S, chol):
+        return False
+    Y = C.copy()
+    _forward_rows(chol, Y)
+    y = bs.reshape(-1, 1).copy()
+    _forward_rows(chol, y)
+    B -= Y.T @ Y
+    b += (Y.T @ y)[:, 0]
+    return True
+
+
+@njit(cache=True)
+def guide_velocity(chol, C, bs, v):
+    """ṡ = B_ss⁻¹ (b_s + C v) from the lower factor ``chol`` of :func:`guide_schur`."""
+    x = (bs + C @ v).reshape(-1, 1)
+    _chol_solve_cols(chol, x)
+    return x[:, 0]
+
+
+@njit(cache=True)
+def guide_engaged_blocks(
+    Jlm, Jls, Jos, Bl, Bo, Kl, Ko, el, eo, ro, Bvm, hess, grad, th, B, b, chol
+):  # fmt: skip
+    """An engaged guide's terms of the closed loop (control.guides.GuideCoupling._add_guide):
+    the link on the manikin, ``B += J_lmᵀB_lJ_lm``, ``b += J_lmᵀK_l e_l``, the coupling
+    ``C = J_lsᵀB_lJ_lm``, the mechanism block ``B_ss = B_vm + J_lsᵀB_lJ_ls + J_osᵀB_oJ_os +
+    θh H_U`` and ``b_s = −J_lsᵀK_l e_l + J_osᵀ(K_o e_o + B_o r_o) − ∂U/∂s``, then its
+    elimination (:func:`guide_schur`).  Returns (ok, C, b_s); ok False: B_ss not positive
+    definite (B and b then hold the link terms only; the numpy path raises)."""
+    BlJm = Bl @ Jlm
+    B += Jlm.T @ BlJm
+    Kel = Kl @ el
+    b += Jlm.T @ Kel
+    C = Jls.T @ BlJm
+    Bss = Bvm + Jls.T @ (Bl @ Jls) + Jos.T @ (Bo @ Jos) + th * hess
+    bs = -(Jls.T @ Kel) + Jos.T @ (Ko @ eo + Bo @ ro)
+    bs = bs - grad
+    ok = guide_schur(Bss, C, bs, B, b, chol)
+    return ok, C, bs

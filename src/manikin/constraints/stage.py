@@ -886,29 +886,66 @@ class ConstraintStage:
         jl, ct = self.joint_limits, self.contacts
         nj = jl._iq2.size if jl is not None else 0
         nkeys = nj + (ct.checker.n_pairs if ct is not None else 0)
-        ex = None
-        if self.extra:  # extra providers' rows, keyed by name after the built-in keys
-            ex = [self._provider_rows(p, q, v_free, h) for p in self.extra]
-            ek = self._ekeys
-            if ek.get("", -1) != nkeys:  # (built-in providers swapped: new key space)
-                ek.clear()
-                ek[""] = nkeys
-            ex_ids = [
-                np.array([ek.setdefault(nm, nkeys + len(ek) - 1) for nm in r.names], np.int64)
-                for r in ex
-            ]
-            base, nkeys = nkeys, nkeys + len(ek) - 1
-            if self._mem is not None and base <= self._mem.size < nkeys:  # new extra names
-                self._mem = np.concatenate([self._mem, np.zeros(nkeys - self._mem.size, bool)])
+        ex, ex_ids, nkeys = self._extra_keyed_rows(q, v_free, h, nkeys)
         if self._mem is None or self._mem.size != nkeys:  # (providers swapped: start afresh)
             self._mem = np.zeros(nkeys, dtype=bool)
         mem = self._mem
+        J, phi, ids, jn, idx, tail, min_d = self._compiled_rows(q, v_free, h, data, nj, ex, ex_ids)
+        m = phi.size
+        qp = self.qp
+        b = np.empty(m)
+        lam = np.zeros(m)
+        x = np.empty(self.nv)
+        active = np.empty(m, dtype=bool)
+        ws = self._ws
+        if ws is None or ws[0].size < m:
+            ws = self._ws = (np.empty(max(m, 2 * nkeys)), np.zeros(5))
+        s, res = ws[0][:m], ws[1]  # workspace: not handed out
+        code = _kernels.stage_lcp(
+            B, *factor[1:6], J, phi, v_free, h, self.stabilisation, self.fast_path_tol,
+            ids, mem, qp.polish_threshold, qp.active_tol, (b, s, lam, x, res), active,
+        )  # fmt: skip
+        if code == 0 or code == 1:
+            return self._compiled_solution(
+                code, problem, (v_free, J, phi, b, s, lam, x, res, active), (jn, idx, tail),
+                min_d, t0,
+            )  # fmt: skip
+        names = [jn[i] for i in idx.tolist()] + tail
+        if code == 3:  # non-finite rows or velocity: the checked path names the culprit
+            self._non_finite(q, v_free, B, h, t)
+        return self._compiled_qp(problem, factor, t0, ConstraintRows(J, phi, names, min_d), b, ids)
+
+    def _extra_keyed_rows(self, q, v_free, h, nkeys):
+        """The ``extra`` providers' checked rows and their keys, numbered by name after the
+        built-in keys: (rows per provider or None, key arrays, the total number of keys)."""
+        if not self.extra:
+            return None, None, nkeys
+        ex = [self._provider_rows(p, q, v_free, h) for p in self.extra]
+        ek = self._ekeys
+        if ek.get("", -1) != nkeys:  # (built-in providers swapped: new key space)
+            ek.clear()
+            ek[""] = nkeys
+        ex_ids = [
+            np.array([ek.setdefault(nm, nkeys + len(ek) - 1) for nm in r.names], np.int64)
+            for r in ex
+        ]
+        base, nkeys = nkeys, nkeys + len(ek) - 1
+        if self._mem is not None and base <= self._mem.size < nkeys:  # new extra names
+            self._mem = np.concatenate([self._mem, np.zeros(nkeys - self._mem.size, bool)])
+        return ex, ex_ids, nkeys
+
+    def _compiled_rows(self, q, v_free, h, data, nj, ex, ex_ids):
+        """The stacked rows of the compiled path: joint limits (compiled selection), contacts
+        (with the step's kinematics), extra providers.  Returns (J, φ, keys, joint-limit
+        names, their candidate indices, the other rows' names, min distance)."""
+        jl, ct = self.joint_limits, self.contacts
         min_d = float("nan")
         tail: list[str] = []  # contact row names after the joint limits'
+        n = 0
         if jl is not None:
             idx = np.empty(nj, dtype=np.int64)
             phi = np.empty(nj)
-            n = _kernels.joint_limit_select(
+            n = _compiled().joint_limit_select(
                 q, v_free, h, jl._iq2, jl._iv, jl._sign, jl._bound, jl.margin, idx, phi
             )
             idx, phi = idx[:n], phi[:n]
@@ -929,79 +966,70 @@ class ConstraintStage:
                 ids = np.concatenate((ids, pairs + nj))
         elif jl is None:
             J, phi, ids = np.zeros((0, self.nv)), np.zeros(0), np.zeros(0, np.int64)
-        if ex is not None:
-            for r, eids in zip(ex, ex_ids, strict=True):
-                if not np.isnan(r.min_distance):
-                    md = r.min_distance
-                    min_d = md if np.isnan(min_d) else min(min_d, md)
-                if r.phi.size:
-                    J = np.vstack((J, r.J))
-                    phi = np.concatenate((phi, r.phi))
-                    tail = tail + r.names
-                    ids = np.concatenate((ids, eids))
+        for r, eids in zip(ex or (), ex_ids or (), strict=True):
+            if not np.isnan(r.min_distance):
+                md = r.min_distance
+                min_d = md if np.isnan(min_d) else min(min_d, md)
+            if r.phi.size:
+                J = np.vstack((J, r.J))
+                phi = np.concatenate((phi, r.phi))
+                tail = tail + r.names
+                ids = np.concatenate((ids, eids))
+        return J, phi, ids, jn, idx, tail, min_d
+
+    def _compiled_solution(self, code, problem, arrays, names_src, min_d, t0):
+        """The :class:`ConstraintSolution` of an accepted compiled step (code 0: the free
+        step; 1: the active-set guess held); row names built when read."""
+        v_free, J, phi, b, s, lam, x, res, active = arrays
         m = phi.size
-        qp = self.qp
-        b = np.empty(m)
-        lam = np.zeros(m)
-        x = np.empty(self.nv)
-        active = np.empty(m, dtype=bool)
-        ws = self._ws
-        if ws is None or ws[0].size < m:
-            ws = self._ws = (np.empty(max(m, 2 * nkeys)), np.zeros(5))
-        s, res = ws[0][:m], ws[1]  # workspace: not handed out
-        code = _kernels.stage_lcp(
-            B, *factor[1:6], J, phi, v_free, h, self.stabilisation, self.fast_path_tol,
-            ids, mem, qp.polish_threshold, qp.active_tol, (b, s, lam, x, res), active,
-        )  # fmt: skip
-        if code == 0 or code == 1:
-            sol = _new_solution(ConstraintSolution)
-            if code == 0:
-                self.n_fast += 1
-                pr = max(0.0, -float(s.min())) if m else 0.0
-                v, cpl, solved, power, inj, dr = v_free.copy(), pr, False, 0.0, 0.0, 0.0
-            else:
-                self.n_solves += 1
-                qp._last_active = None  # the stage's mem holds the active set
-                v, cpl, solved = x, float(res[2]), True
-                pr, power, inj, dr = float(res[0]), float(res[3]), float(res[4]), float(res[1])
-            # the fields of ConstraintSolution(...) in its own order; names built when read
-            sol.__dict__.update(
-                v=v,
-                lam=lam,
-                J_c=J,
-                phi=phi,
-                _names=None,
-                _names_src=(jn, idx, tail),
-                active=active,
-                complementarity=cpl,
-                status="optimal",
-                iterations=0,
-                solve_time_s=_perf_counter() - t0,
-                solved_qp=solved,
-                min_distance=min_d,
-                rhs=b,
-                power=power,
-                injected_power=inj,
-                primal_residual=pr,
-                dual_residual=dr,
-                solver=self.solver,
-                t=t,
-                conflicts=[],
-            )
-            return sol
-        names = [jn[i] for i in idx.tolist()] + tail
-        if code == 3:  # non-finite rows or velocity: the checked path names the culprit
-            self._non_finite(q, v_free, B, h, t)
-        # the QP: hand it the previous active set by name, read its new one back
+        sol = _new_solution(ConstraintSolution)
+        if code == 0:
+            self.n_fast += 1
+            pr = max(0.0, -float(s.min())) if m else 0.0
+            v, cpl, solved, power, inj, dr = v_free.copy(), pr, False, 0.0, 0.0, 0.0
+        else:
+            self.n_solves += 1
+            self.qp._last_active = None  # the stage's mem holds the active set
+            v, cpl, solved = x, float(res[2]), True
+            pr, power, inj, dr = float(res[0]), float(res[3]), float(res[4]), float(res[1])
+        # the fields of ConstraintSolution(...) in its own order; names built when read
+        sol.__dict__.update(
+            v=v,
+            lam=lam,
+            J_c=J,
+            phi=phi,
+            _names=None,
+            _names_src=names_src,
+            active=active,
+            complementarity=cpl,
+            status="optimal",
+            iterations=0,
+            solve_time_s=_perf_counter() - t0,
+            solved_qp=solved,
+            min_distance=min_d,
+            rhs=b,
+            power=power,
+            injected_power=inj,
+            primal_residual=pr,
+            dual_residual=dr,
+            solver=self.solver,
+            t=problem.t,
+            conflicts=[],
+        )
+        return sol
+
+    def _compiled_qp(self, problem, factor, t0, rows, b, ids):
+        """The QP when the compiled guess does not hold: handed the previous active set by
+        name, its new one read back into the keyed memory."""
+        qp, mem, names = self.qp, self._mem, rows.names
         qp._last_active = (
             "keys",
             {nm for nm, k in zip(names, ids.tolist(), strict=True) if mem[k]},
         )
         try:
-            rows = ConstraintRows(J, phi, names, min_d)
             sol = self._solve_rows(rows, problem, factor, t0, b)
             if not _isfinite(float(sol.v @ sol.v)):
-                self._non_finite(q, v_free, B, h, t)
+                self._non_finite(problem.q, problem.v_free, problem.metric, problem.h, problem.t)
             return sol
         finally:
             mem[:] = False

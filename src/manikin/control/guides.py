@@ -75,7 +75,7 @@ import pinocchio as pin
 from manikin.control.step import ControlStep
 from manikin.errors import GainError, InvalidInputError
 from manikin.model.loading import Model
-from manikin.ports.frame_ports import Port, _axis_rotvec, _perp_basis, _skew, gain_matrix
+from manikin.ports.frame_ports import Port, _perp_basis, _skew, gain_matrix
 from manikin.ports.targets import as_pose
 
 __all__ = [
@@ -187,7 +187,10 @@ class _Operator:
         if self._const is not None:
             return np.zeros(6)
         if self._obj is not None:
-            V = np.asarray(self._obj.body_twist(t), dtype=float).reshape(-1)
+            V = self._obj.body_twist(t)
+            if self._own and type(V) is np.ndarray and V.shape == (6,):
+                return V  # manikin's own operators build finite twists from finite input
+            V = np.asarray(V, dtype=float).reshape(-1)
             if V.shape != (6,) or not np.all(np.isfinite(V)):
                 raise InvalidInputError("operator body_twist(t) must return 6 finite numbers.")
             return V
@@ -305,7 +308,15 @@ class VirtualMechanism:
 
     def end_placement(self, s: Any) -> pin.SE3:
         """X_s(s) = ⁰M_end(s) · end_offset (world)."""
-        s = self._check_s(s)
+        return self._end_placement(self._check_s(s))
+
+    def _is_state(self, s: Any) -> bool:
+        """s is a float array of the mechanism's nq (what the step writes): the hot path skips
+        re-checking it (its finiteness is checked on the step's result)."""
+        return type(s) is np.ndarray and s.dtype == np.float64 and s.shape == (self.nqs,)
+
+    def _end_placement(self, s: np.ndarray) -> pin.SE3:
+        """:meth:`end_placement` of a checked s (the guide's own state in the hot path)."""
         pin.framesForwardKinematics(self.mech, self.mdata, s)
         return self.mdata.oMf[self.end_id] * self.end_offset
 
@@ -371,7 +382,7 @@ class VirtualMechanism:
             self.s = self.project(Xm)
             self._needs_projection = False
         s = self.s
-        Xs = self.end_placement(s)
+        Xs = self._end_placement(s) if self._is_state(s) else self.end_placement(s)
         Js = np.asarray(
             pin.computeFrameJacobian(self.mech, self.mdata, s, self.end_id, pin.WORLD)
         ).reshape(6, self.ns)
@@ -556,7 +567,10 @@ class PointingGuide(VirtualMechanism):
 
     def aim_error(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(e (2,), J_aim (2 × ns)) with de/dt = J_aim ṡ; |e| = θ [rad]."""
-        s = self._check_s(s)
+        return self._aim_error(self._check_s(s))
+
+    def _aim_error(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`aim_error` of a checked s (the guide's own state in the hot path)."""
         pin.framesForwardKinematics(self.mech, self.mdata, s)
         X = self.mdata.oMf[self.end_id] * self.end_offset
         R = X.rotation
@@ -568,7 +582,7 @@ class PointingGuide(VirtualMechanism):
                 "away from it."
             )
         b = w / nw
-        g, G = _axis_rotvec(np.array([1.0, 0.0, 0.0]), b, self.S2)
+        g, G = _x_axis_rotvec(b, self.S2)
         P = (self.S2.T @ G) @ ((np.eye(3) - np.outer(b, b)) / nw)
         Jl = pin.computeFrameJacobian(self.mech, self.mdata, s, self.end_id, pin.LOCAL)
         Jl = self.end_offset.actionInverse @ np.asarray(Jl).reshape(6, self.ns)
@@ -578,8 +592,35 @@ class PointingGuide(VirtualMechanism):
         """U = ½ k_aim |e|², ∂U/∂s = k_aim J_aimᵀ e, Gauss–Newton Hessian k_aim J_aimᵀ J_aim."""
         if self.k_aim == 0.0:
             return 0.0, np.zeros(self.ns), np.zeros((self.ns, self.ns))
-        e, J = self.aim_error(s)
+        e, J = self._aim_error(s) if s is self.s and self._is_state(s) else self.aim_error(s)
         return 0.5 * self.k_aim * float(e @ e), self.k_aim * (J.T @ e), self.k_aim * (J.T @ J)
+
+
+_EX_SKEW = _skew(np.array([1.0, 0.0, 0.0]))
+
+
+def _x_axis_rotvec(b: np.ndarray, S2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``_axis_rotvec(e_x, b, S2)`` (manikin.ports.frame_ports) with e_x × b = (0, −b_z, b_y)
+    written out instead of np.cross (the same products; np.cross's overhead is a tenth of a
+    guided step)."""
+    c = np.array([0.0, -b[2], b[1]])
+    s = float(np.linalg.norm(c))
+    d = float(b[0])
+    A = _EX_SKEW
+    if s < 1e-9:
+        if d > 0.0:  # aligned: g ≈ c, G ≈ [a]×
+            return c, A.copy()
+        theta = np.pi  # antiparallel: undefined direction; pick one, stay finite
+        return theta * S2[:, 0], (theta / 1e-9) * A
+    theta = float(np.arctan2(s, d))
+    f = theta / s
+    ds_db = (c @ A) / s  # ∂s/∂b = cᵀ[a]× / s
+    dtheta_db = (d * ds_db - s * _EX) / (s * s + d * d)
+    df_db = dtheta_db / s - theta * ds_db / (s * s)
+    return f * c, f * A + np.outer(c, df_db)
+
+
+_EX = np.array([1.0, 0.0, 0.0])
 
 
 class SerialGuide(VirtualMechanism):
@@ -746,6 +787,18 @@ class GuideCoupling:
             b += J.T @ (g.K_release @ ev["e"] + Br @ ev["r"])
             return None
         Jlm, Jls, Jos = ev["J_lm"], ev["J_ls"], ev["J_os"]
+        nb = self.step._nb
+        if nb is not None:  # compiled: the same terms and elimination in one call
+            th = self.theta * self.h
+            chol = np.zeros((g.ns, g.ns))
+            B0, b0 = B.copy(), b.copy()
+            ok, C, bs = nb.guide_engaged_blocks(
+                Jlm, Jls, Jos, Bl, Bo, g.K_l, g.K_o, ev["e_l"], ev["e_o"], ev["r_o"], g.B_vm,
+                ev["hess_U"], ev["grad_U"], th, B, b, chol,
+            )  # fmt: skip
+            if ok:
+                return (chol, C, bs, True)
+            B[:], b[:] = B0, b0  # not positive definite: the numpy path below raises
         BlJm = Bl @ Jlm
         B += Jlm.T @ BlJm
         b += Jlm.T @ (g.K_l @ ev["e_l"])
@@ -759,7 +812,7 @@ class GuideCoupling:
         y = np.linalg.solve(chol, bs)
         B -= Y.T @ Y
         b += Y.T @ y
-        return (chol, C, bs)
+        return (chol, C, bs, False)
 
     def mechanism_velocities(self, v: np.ndarray) -> list[np.ndarray | None]:
         """ṡ per guide (None when released) for the manikin velocity v."""
@@ -768,8 +821,11 @@ class GuideCoupling:
             if blk is None:
                 out.append(None)
                 continue
-            chol, C, bs = blk
-            out.append(np.linalg.solve(chol.T, np.linalg.solve(chol, bs + C @ v)))
+            chol, C, bs, compiled = blk
+            if compiled:
+                out.append(self.step._nb.guide_velocity(chol, C, bs, v))
+            else:
+                out.append(np.linalg.solve(chol.T, np.linalg.solve(chol, bs + C @ v)))
         return out
 
     def wrenches(self, g: VirtualMechanism, ev: dict[str, Any], v, sd) -> dict[str, Any]:

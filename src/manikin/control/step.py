@@ -56,7 +56,11 @@ from manikin.ports.frame_ports import (
     update_kinematics,
 )
 
-__all__ = ["ConstraintStageProtocol", "NullConstraintStage", "ControlStep", ]
+__all__ = [
+    "ConstraintStageProtocol",
+    "NullConstraintStage",
+    "ControlStep",
+]
 
 
 class ConstraintStageProtocol(Protocol):
@@ -197,9 +201,7 @@ class ControlStep:
         implicit_springs: bool = True,
     ) -> None:
         if not isinstance(model, Model):
-            raise InvalidInputError(
-                f"model must be a manikin.Model, got {type(model).__name__}."
-            )
+            raise InvalidInputError(f"model must be a manikin.Model, got {type(model).__name__}.")
         h = _check_step_options(dt, integrator, constraints, accel)
         self._nb = _compiled_kernels(accel)
         self.accel = "numba" if self._nb is not None else "numpy"
@@ -702,6 +704,7 @@ class _GeneralLoop:
         self.torque_map: np.ndarray | None = None
         self._torque_map_of = -1
         self._compiled_map = _compiled_priority(step, architecture)
+        self._compiled_lcp = step._nb is not None  # the stage's compiled non-symmetric LCP
         self.coupling = None
         if guides:
             from manikin.control.guides import GuideCoupling
@@ -749,7 +752,7 @@ class _GeneralLoop:
         else:
             v, lu = _lu_solve(L, rhs, self.arch.name)
             # the 4th entry: the stage may take its compiled LCP path (accel of the step)
-            step._factor = ("lu", *lu, step._nb is not None)
+            step._factor = ("lu", *lu, self._compiled_lcp)
         step.v_free, step.B, step._symmetric = v, L, self.symmetric
         return v, L
 
@@ -986,18 +989,6 @@ def _lu_solve(L: np.ndarray, rhs: np.ndarray, what: str) -> tuple[np.ndarray, tu
     return v, (lu, piv)
 
 
-
-
-
-
-
-
-
-
-
-
-
-
 def _record_hooks(constraints: Any) -> list:
     """``record(q) -> dict[str, array]`` of the constraint stage's row providers (``contacts``
     and ``extra``; also through a wrapper's ``inner`` / ``stage``), collected by
@@ -1008,10 +999,6 @@ def _record_hooks(constraints: Any) -> list:
             st = getattr(st, attr)
     provs = [getattr(st, "contacts", None), *list(getattr(st, "extra", None) or ())]
     return [p.record for p in provs if p is not None and callable(getattr(p, "record", None))]
-
-
-
-
 
 
 _ = FirstOrderPlant

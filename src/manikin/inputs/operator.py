@@ -66,10 +66,6 @@ class OperatorInput(Protocol):
     def body_twist(self, t: float) -> np.ndarray: ...
 
 
-
-
-
-
 def lwa_twist(X: pin.SE3, V_body: np.ndarray) -> np.ndarray:
     """Body twist → LOCAL_WORLD_ALIGNED twist (linear velocity of the origin and angular
     velocity, both in world axes)."""
