@@ -526,6 +526,10 @@ def run_case(
     for k, obj in impls.items():
         row = {"case": prob.case, "impl": obj.impl, "variant": k, "nv": int(prob.model.nv)}
         row.update(_stats(times[k]))
+        row["round_median_us"] = [
+            round(float(np.median(times[k][r * per : (r + 1) * per])) / 1e3, 2)
+            for r in range(rounds)
+        ]
         row["final_position_error_m"] = round(obj.error(), 4)
         row.update(obj.extra())
         row.update(prob.notes)
@@ -901,17 +905,29 @@ class _Captured(Exception):
 
 
 def architecture_rows(steps: int, rounds: int, warmup: int, seed: int) -> list[dict]:
-    """Plain sum, prioritised and placo on the contact case, interleaved in one run."""
-    prob = manikin_problem(True)
+    """Plain sum, prioritised and placo interleaved in one run, on the 4-port case and on the
+    contact case (lean on the table).  Per case: the ratios of the medians and the medians over
+    the rounds of the per-round ratios (prioritised / plain, plain / placo)."""
     builders = {"manikin": ManikinImpl, "manikin-prioritized": PrioritizedImpl}
     builders["placo"] = PlacoImpl
-    rows = run_case(prob, builders, steps, rounds, warmup, seed)
-    add_ratios(rows)
-    plain = next(r for r in rows if r["variant"] == "manikin")
-    for r in rows:
-        if r["variant"] == "manikin-prioritized":
-            r["ratio_prioritized_over_plain"] = round(r["median_us"] / plain["median_us"], 3)
-    return rows
+    out = []
+    for prob in (manikin_problem(False), manikin_problem(True)):
+        rows = run_case(prob, builders, steps, rounds, warmup, seed)
+        add_ratios(rows)
+        by = {r["variant"]: r for r in rows}
+        plain, prio, placo = by["manikin"], by["manikin-prioritized"], by.get("placo")
+
+        def round_ratio(a: dict, b: dict) -> float:
+            ra = np.array(a["round_median_us"])
+            rb = np.array(b["round_median_us"])
+            return round(float(np.median(ra / rb)), 3)
+
+        prio["ratio_prioritized_over_plain"] = round(prio["median_us"] / plain["median_us"], 3)
+        prio["ratio_prioritized_over_plain_median_of_rounds"] = round_ratio(prio, plain)
+        if placo is not None:
+            plain["ratio_plain_over_placo_median_of_rounds"] = round_ratio(plain, placo)
+        out += rows
+    return out
 
 
 def guided_rows(steps: int, legacy_src: str | None, repeats: int) -> list[dict]:
