@@ -72,6 +72,10 @@ except ImportError:  # a tree before the package layout (--legacy-src, --only gu
     from manikin.scene import load_scene  # type: ignore[no-redef]
 
 DT = 1e-3
+#: the per-step clock: wall time (default) or, with ``--clock cpu``, the thread's CPU time
+#: (``time.thread_time_ns``: not counting the time the process waits for a core, which on a
+#: heavily shared machine dominates the wall-clock medians)
+CLOCK = [time.perf_counter_ns]
 MANIKIN_FRAMES = ("left_palm", "right_palm", "left_foot", "right_foot")
 
 
@@ -502,7 +506,7 @@ def run_case(
             obj.step()
     rng = np.random.default_rng(seed)
     keys = list(impls)
-    clock = time.perf_counter_ns
+    clock = CLOCK[0]
     for r in range(rounds):
         tset = prob.targets[(r + 1) % 2]
         for obj in impls.values():
@@ -794,10 +798,11 @@ class _GuidedStepper:
             for g in self.guides:
                 g.engage()
             self.engaged = True
-        t0 = time.perf_counter_ns()
+        clock = CLOCK[0]
+        t0 = clock()
         out = self.step.solve(self.q, self.t)
         self.q = self.step.advance(self.q, out)
-        dt_ns = time.perf_counter_ns() - t0
+        dt_ns = clock() - t0
         self.t += DT
         return dt_ns
 
@@ -989,7 +994,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--repeats", type=int, default=3, help="A/B repeats of --only guided")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--clock",
+        choices=("wall", "cpu"),
+        default="wall",
+        help="time each step by the wall clock (perf_counter) or by the thread's CPU time",
+    )
     args = ap.parse_args(argv)
+    CLOCK[0] = time.thread_time_ns if args.clock == "cpu" else time.perf_counter_ns
     logging.disable(logging.WARNING)  # pink logs every tiny excursion past a joint limit
     t_start = time.perf_counter()
     info = machine_info()
@@ -1027,7 +1039,12 @@ def main(argv: list[str] | None = None) -> int:
         "machine": info,
         "date": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "dt_s": DT,
-        "settings": {"steps": args.steps, "rounds": args.rounds, "warmup": args.warmup},
+        "settings": {
+            "steps": args.steps,
+            "rounds": args.rounds,
+            "warmup": args.warmup,
+            "clock": args.clock,
+        },
         "results": results,
         "scaling": scaling,
         **({"breakdown": parts} if parts else {}),
