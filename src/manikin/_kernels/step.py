@@ -230,7 +230,7 @@ def tree_ldl_solve(B, parents, nvsub, b, cond_max, x, U, D):
     return 0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _scaled_port_rows(J, S, a, m, cols_k, n, diag, T):
     """T (m × n) = S_k J_k on the port's support columns ``cols_k[:n]`` (rows a … a+m−1)."""
     for i in range(m):
@@ -247,7 +247,7 @@ def _scaled_port_rows(J, S, a, m, cols_k, n, diag, T):
             T[i, c] = s
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _add_gram(T, cols_k, n, B):
     """B[cols, cols] += Tᵀ T (upper triangle computed, mirrored)."""
     m = T.shape[0]
@@ -263,7 +263,7 @@ def _add_gram(T, cols_k, n, B):
                 B[i2, i1] += s
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _metric_into(J, offs, cols, ncols, S, diag, B):
     """B += Σ_k (S_k J_k)ᵀ (S_k J_k) over each port's rows [offs[k], offs[k+1]) and the
     columns cols[k, :ncols[k]] (sorted) that can be non-zero: the frames' supports."""
@@ -276,7 +276,7 @@ def _metric_into(J, offs, cols, ncols, S, diag, B):
         _add_gram(T, cols[k], n, B)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _rhs_into(J, offs, cols, ncols, KB, er, diag, rhs):
     """rhs = Jᵀ (KB er) (diag: zk = K_kk e_k + B_c,kk r_k over the port's support columns)."""
     M, nv = J.shape
@@ -296,7 +296,7 @@ def _rhs_into(J, offs, cols, ncols, KB, er, diag, rhs):
             rhs[i] += J[k, i] * zk
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _all_finite(v):
     for i in range(v.shape[0]):
         if not np.isfinite(v[i]):
@@ -304,7 +304,7 @@ def _all_finite(v):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _dense_cholesky(B, L):
     """B = L Lᵀ (lower, into the zeroed L); False when a pivot is not > 0."""
     nv = B.shape[0]
@@ -325,7 +325,7 @@ def _dense_cholesky(B, L):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _diag_ratio_squared(L):
     """(max Lᵢᵢ / min Lᵢᵢ)²."""
     dmin = L[0, 0]
@@ -338,7 +338,7 @@ def _diag_ratio_squared(L):
     return (dmax / dmin) ** 2
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _cholesky_solve_into(L, rhs, v):
     """v = (L Lᵀ)⁻¹ rhs."""
     nv = L.shape[0]
@@ -524,7 +524,7 @@ def _fill_x(U, D, parents, Y, X):
 MAX_PIVOTS = 8
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _tree_rows_solve(J, U, nvsub, Y):
     """Y = U⁻¹ Jᵀ stored by rows (leaf-to-root sweep per row of J)."""
     m, nv = J.shape
@@ -536,7 +536,7 @@ def _tree_rows_solve(J, U, nvsub, Y):
             Y[k, j] = t
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _dual_matrix(Y, D, J, v_free, b, W, c):
     """W = Yᵀ D⁻¹ Y (symmetric by construction) and c = J v_f − b."""
     m, nv = J.shape
@@ -553,7 +553,7 @@ def _dual_matrix(Y, D, J, v_free, b, W, c):
         c[a] = t - b[a]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _solve_on_active(W, c, A, lA_out):
     """(indices of A, λ_A = −W_AA⁻¹ c_A or None when W_AA is not positive definite)."""
     m = A.shape[0]
@@ -578,7 +578,7 @@ def _solve_on_active(W, c, A, lA_out):
     return idx, lA, ok
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _drop_negative(idx, lA, tol, A, lam):
     """λ from λ_A (clipped at 0); drops the rows with λ_k < −tol from A.  Returns 0 (none
     dropped), 1 (some dropped) or 2 (a non-finite λ)."""
@@ -595,7 +595,7 @@ def _drop_negative(idx, lA, tol, A, lam):
     return changed
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _add_violated(W, c, lam, tol, A):
     """Adds the rows with (W λ + c)_k < −tol to A; True when it added one."""
     m = c.shape[0]
@@ -610,7 +610,7 @@ def _add_violated(W, c, lam, tol, A):
     return changed
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _pivot_from_guess(W, c, guess, tol, lam):
     """Block principal pivoting from the guess (see :func:`dual_guess`): True when accepted
     (λ in ``lam``), False when W_AA is singular, λ not finite or the pivots run out."""
@@ -630,7 +630,7 @@ def _pivot_from_guess(W, c, guess, tol, lam):
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _apply_forces(Y, D, U, parents, lam, v_free, x):
     """x = v_f + B⁻¹Jᵀλ = v_f + U⁻ᵀ D⁻¹ (Y λ)."""
     m, nv = Y.shape
@@ -650,7 +650,7 @@ def _apply_forces(Y, D, U, parents, lam, v_free, x):
         x[i] = v_free[i] + z[i]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _primal_complementarity(J, b, x, lam, s):
     """s = J x − b; returns (max(0, −min s), max |min(λ, s)|)."""
     m, nv = J.shape
@@ -669,7 +669,7 @@ def _primal_complementarity(J, b, x, lam, s):
     return primal, comp
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _tree_dual_residual(B, parents, x, v_free, J, lam):
     """max |B (x − v_f) − Jᵀλ|; B is zero outside the tree's ancestor pairs."""
     m, nv = J.shape
@@ -799,7 +799,7 @@ def stage_lcp(
     return 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _free_step(J, phi, v_free, h, gamma, fast_tol, b, s):
     """b = −φ̃/h and s = J v_f − b; returns 0 (free step: every s ≥ −fast_tol), 1 (not) or 3
     (a non-finite s)."""
@@ -820,7 +820,7 @@ def _free_step(J, phi, v_free, h, gamma, fast_tol, b, s):
     return 0 if fast else 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _row_powers(lam, s, b, phi):
     """(λᵀ J x, the same over the rows with φ < 0), J x = s + b."""
     power = 0.0
@@ -833,7 +833,7 @@ def _row_powers(lam, s, b, phi):
     return power, injected
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _remember_active(mem, ids, lam, s, active_tol, active):
     """mem ← the rows with λ > active_tol (by key); active = s ≤ active_tol."""
     for k in range(mem.shape[0]):

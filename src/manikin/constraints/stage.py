@@ -886,7 +886,9 @@ class ConstraintStage:
         jl, ct = self.joint_limits, self.contacts
         nj = jl._iq2.size if jl is not None else 0
         nkeys = nj + (ct.checker.n_pairs if ct is not None else 0)
-        ex, ex_ids, nkeys = self._extra_keyed_rows(q, v_free, h, nkeys)
+        ex = ex_ids = None
+        if self.extra:
+            ex, ex_ids, nkeys = self._extra_keyed_rows(q, v_free, h, nkeys)
         if self._mem is None or self._mem.size != nkeys:  # (providers swapped: start afresh)
             self._mem = np.zeros(nkeys, dtype=bool)
         mem = self._mem
@@ -917,9 +919,7 @@ class ConstraintStage:
 
     def _extra_keyed_rows(self, q, v_free, h, nkeys):
         """The ``extra`` providers' checked rows and their keys, numbered by name after the
-        built-in keys: (rows per provider or None, key arrays, the total number of keys)."""
-        if not self.extra:
-            return None, None, nkeys
+        built-in keys: (rows per provider, key arrays, the total number of keys)."""
         ex = [self._provider_rows(p, q, v_free, h) for p in self.extra]
         ek = self._ekeys
         if ek.get("", -1) != nkeys:  # (built-in providers swapped: new key space)
@@ -966,7 +966,9 @@ class ConstraintStage:
                 ids = np.concatenate((ids, pairs + nj))
         elif jl is None:
             J, phi, ids = np.zeros((0, self.nv)), np.zeros(0), np.zeros(0, np.int64)
-        for r, eids in zip(ex or (), ex_ids or (), strict=True):
+        if ex is None:
+            return J, phi, ids, jn, idx, tail, min_d
+        for r, eids in zip(ex, ex_ids, strict=True):
             if not np.isnan(r.min_distance):
                 md = r.min_distance
                 min_d = md if np.isnan(min_d) else min(min_d, md)
