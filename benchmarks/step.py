@@ -57,13 +57,25 @@ import numpy as np  # noqa: E402
 import pinocchio as pin  # noqa: E402
 from scipy.linalg import lapack  # noqa: E402
 
-from manikin.constraints.stage import ConstraintStage, Contacts
-from manikin.control.step import ControlStep
-from manikin.model.loading import Model, load_model, load_urdf
-from manikin.ports.frame_ports import Pose6D
-from manikin.scene.description import load_scene
+try:
+    from manikin.constraints.stage import ConstraintStage, Contacts
+    from manikin.control.step import ControlStep
+    from manikin.model.loading import Model, load_model, load_urdf
+    from manikin.ports.frame_ports import Pose6D
+    from manikin.scene.description import load_scene
+except ImportError:  # a tree before the package layout (--legacy-src, --only guided-self)
+    from manikin.models import Model, load_model, load_urdf  # type: ignore[no-redef]
+    from manikin.simulation import ControlStep  # type: ignore[no-redef]
+
+    from manikin.constraints import ConstraintStage, Contacts  # type: ignore[no-redef]
+    from manikin.ports import Pose6D  # type: ignore[no-redef]
+    from manikin.scene import load_scene  # type: ignore[no-redef]
 
 DT = 1e-3
+#: the per-step clock: wall time (default) or, with ``--clock cpu``, the thread's CPU time
+#: (``time.thread_time_ns``: not counting the time the process waits for a core, which on a
+#: heavily shared machine dominates the wall-clock medians)
+CLOCK = [time.perf_counter_ns]
 MANIKIN_FRAMES = ("left_palm", "right_palm", "left_foot", "right_foot")
 
 
@@ -494,7 +506,7 @@ def run_case(
             obj.step()
     rng = np.random.default_rng(seed)
     keys = list(impls)
-    clock = time.perf_counter_ns
+    clock = CLOCK[0]
     for r in range(rounds):
         tset = prob.targets[(r + 1) % 2]
         for obj in impls.values():
@@ -518,6 +530,10 @@ def run_case(
     for k, obj in impls.items():
         row = {"case": prob.case, "impl": obj.impl, "variant": k, "nv": int(prob.model.nv)}
         row.update(_stats(times[k]))
+        row["round_median_us"] = [
+            round(float(np.median(times[k][r * per : (r + 1) * per])) / 1e3, 2)
+            for r in range(rounds)
+        ]
         row["final_position_error_m"] = round(obj.error(), 4)
         row.update(obj.extra())
         row.update(prob.notes)
@@ -722,63 +738,171 @@ class PrioritizedImpl(ManikinImpl):
 
 
 def _drill_module():
+    """The drill experiment: ``manikin.experiments.drill`` (this tree), else the importable
+    manikin's own ``analyses/drill_guide.py`` (a tree before the package layout)."""
     import importlib.util
 
-    path = Path(__file__).resolve().parents[1] / "analyses" / "drill_guide.py"
+    import manikin
+
+    try:
+        from manikin.experiments import drill
+
+        return drill
+    except ImportError:
+        pass
+    path = Path(manikin.__file__).resolve().parents[2] / "analyses" / "drill_guide.py"
     spec = importlib.util.spec_from_file_location("drill_guide_bench", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
 
 
-def guided_drill_times(steps: int, warmup_s: float = 0.6) -> dict:
-    """Per-step time [µs] of the drill-and-lamp run's guided step (``GuidedStep.solve`` +
-    ``advance``: manikin posture port, both guides engaged, joint limits + hand/forearm–wall
-    contacts + the drill-tip row), from ``warmup_s`` of simulated time on (the guides engage
-    at 0.5 s).  Runs on whatever ``manikin`` is importable (so also on an older tree)."""
-    from manikin.control.guides import GuidedStep
-    from manikin.control.plant import FirstOrderPlant
+class _GuidedStepper:
+    """The drill-and-lamp run's guided step (``GuidedStep.solve`` + ``advance``: manikin posture
+    port, both guides engaged at 0.5 s, joint limits + hand/forearm–wall contacts + the
+    drill-tip row) on the experiment module ``mod`` and its package's ``GuidedStep``."""
 
-    mod = _drill_module()
-    setup = mod.build(1, warmup_s + steps * DT + 0.1, 0.5)
-    model = setup["model"]
-    captured: dict = {}
+    def __init__(self, mod, GuidedStep, FirstOrderPlant, duration: float) -> None:
+        setup = mod.build(1, duration, 0.5)
+        captured: dict = {}
 
-    def fake_simulate_guided(model_, ports, guides, **kw):
-        captured.update(ports=ports, guides=guides, kw=kw)
-        raise _Captured
+        def fake_simulate_guided(model_, ports, guides, **kw):
+            captured.update(ports=ports, guides=guides, kw=kw)
+            raise _Captured
 
-    real = mod.simulate_guided
-    mod.simulate_guided = fake_simulate_guided
-    try:
-        mod.run(setup, True, 1.0, DT, 0.5)
-    except _Captured:
-        pass
-    finally:
-        mod.simulate_guided = real
-    ports, guides, kw = captured["ports"], captured["guides"], captured["kw"]
-    step = GuidedStep(
-        model, ports, guides, dt=DT, plant=FirstOrderPlant(B_a=0.1), constraints=kw["constraints"]
-    )
-    q = np.array(kw["q0"], dtype=float)
-    t = 0.0
-    n_warm = int(round(warmup_s / DT))
-    engaged = False
-    ns = np.zeros(steps, dtype=np.int64)
-    clock = time.perf_counter_ns
-    for k in range(n_warm + steps):
-        if not engaged and t >= 0.5 - 1e-12:
-            for g in guides:
+        real = mod.simulate_guided
+        mod.simulate_guided = fake_simulate_guided
+        try:
+            mod.run(setup, True, 1.0, DT, 0.5)
+        except _Captured:
+            pass
+        finally:
+            mod.simulate_guided = real
+        ports, self.guides, kw = captured["ports"], captured["guides"], captured["kw"]
+        self.model = setup["model"]
+        self.step = GuidedStep(
+            self.model,
+            ports,
+            self.guides,
+            dt=DT,
+            plant=FirstOrderPlant(B_a=0.1),
+            constraints=kw["constraints"],
+        )
+        self.q = np.array(kw["q0"], dtype=float)
+        self.t = 0.0
+        self.engaged = False
+
+    def __call__(self) -> int:
+        """One step; its time [ns] (the engage events outside the timed region)."""
+        if not self.engaged and self.t >= 0.5 - 1e-12:
+            for g in self.guides:
                 g.engage()
-            engaged = True
+            self.engaged = True
+        clock = CLOCK[0]
         t0 = clock()
-        out = step.solve(q, t)
-        q = step.advance(q, out)
+        out = self.step.solve(self.q, self.t)
+        self.q = self.step.advance(self.q, out)
         dt_ns = clock() - t0
-        if k >= n_warm:
-            ns[k - n_warm] = dt_ns
-        t += DT
-    return {"case": "drill guided step", "nv": int(model.nv), **_stats(ns)}
+        self.t += DT
+        return dt_ns
+
+
+def _this_guided_stepper(duration: float) -> _GuidedStepper:
+    try:
+        from manikin.control.guides import GuidedStep
+        from manikin.control.plant import FirstOrderPlant
+    except ImportError:  # a tree before the package layout
+        from manikin.guides import GuidedStep  # type: ignore[no-redef]
+        from manikin.plant import FirstOrderPlant  # type: ignore[no-redef]
+    return _GuidedStepper(_drill_module(), GuidedStep, FirstOrderPlant, duration)
+
+
+def guided_drill_times(steps: int, warmup_s: float = 0.6) -> dict:
+    """Per-step time [µs] of the drill-and-lamp run's guided step (:class:`_GuidedStepper`) from
+    ``warmup_s`` of simulated time on.  Runs on whatever ``manikin`` is importable (so also on
+    an older tree)."""
+    run = _this_guided_stepper(warmup_s + steps * DT + 0.1)
+    for _ in range(int(round(warmup_s / DT))):
+        run()
+    ns = np.array([run() for _ in range(steps)], dtype=np.int64)
+    return {"case": "drill guided step", "nv": int(run.model.nv), **_stats(ns)}
+
+
+def _legacy_alias(legacy_src: str, tmp: Path) -> Path:
+    """A copy of an older tree's ``manikin`` package renamed ``manikin_legacy`` (its absolute
+    imports rewritten) under ``tmp/src``, beside links to the tree's other top-level folders
+    (robots, analyses, …), so that both trees run in one process; returns ``tmp/src``."""
+    import re
+    import shutil
+
+    root = Path(legacy_src).resolve().parent
+    src = tmp / "src"
+    shutil.copytree(root / "src" / "manikin", src / "manikin_legacy")
+    for f in (src / "manikin_legacy").rglob("*.py"):
+        text = f.read_text()
+        text = re.sub(r"\bfrom manikin([. ])", r"from manikin_legacy\1", text)
+        text = re.sub(r"\bimport manikin\b", "import manikin_legacy as manikin", text)
+        f.write_text(text)
+    for d in root.iterdir():
+        if d.is_dir() and d.name not in ("src", ".git"):
+            (tmp / d.name).symlink_to(d)
+    drill = root / "analyses" / "drill_guide.py"
+    text = re.sub(r"\bfrom manikin([. ])", r"from manikin_legacy\1", drill.read_text())
+    (src / "drill_guide_legacy.py").write_text(text)
+    return src
+
+
+def guided_interleaved(steps: int, legacy_src: str, block: int = 20) -> list[dict]:
+    """The guided drill step of this tree and of an older tree (``legacy_src``: its ``src``
+    directory, before the package layout) in ONE process, stepped in alternating blocks of
+    ``block`` steps after the same 0.6 s warm-up, so that machine load hits both alike.
+    Rows: per tree the step statistics; then the ratios old/new of the medians, p10 and of
+    the per-block medians (median over blocks)."""
+    import importlib
+
+    with tempfile.TemporaryDirectory() as td:
+        src = _legacy_alias(legacy_src, Path(td))
+        sys.path.insert(0, str(src))
+        try:
+            old_mod = importlib.import_module("drill_guide_legacy")
+            legacy = importlib.import_module("manikin_legacy.guides")
+            plant = importlib.import_module("manikin_legacy.plant")
+            duration = 0.6 + steps * DT + 0.1
+            runs = {
+                "this": _this_guided_stepper(duration),
+                "before": _GuidedStepper(
+                    old_mod, legacy.GuidedStep, plant.FirstOrderPlant, duration
+                ),
+            }
+            for _ in range(600):
+                for run in runs.values():
+                    run()
+            ns: dict[str, list[int]] = {k: [] for k in runs}
+            block_ratios = []
+            for b in range(0, steps, block):
+                meds = {}
+                for name, run in runs.items():
+                    t = [run() for _ in range(min(block, steps - b))]
+                    ns[name] += t
+                    meds[name] = float(np.median(t))
+                block_ratios.append(meds["before"] / meds["this"])
+        finally:
+            sys.path.remove(str(src))
+    rows = [
+        {"case": "drill guided step", "tree": name, "nv": 38, **_stats(np.array(v))}
+        for name, v in ns.items()
+    ]
+    new, old = rows[0], rows[1]
+    rows.append(
+        {
+            "case": "drill guided step",
+            "speedup_median": round(old["median_us"] / new["median_us"], 3),
+            "speedup_p10": round(old["p10_us"] / new["p10_us"], 3),
+            "speedup_median_of_block_ratios": round(float(np.median(block_ratios)), 3),
+            "blocks": len(block_ratios),
+        }
+    )
+    return rows
 
 
 class _Captured(Exception):
@@ -786,17 +910,29 @@ class _Captured(Exception):
 
 
 def architecture_rows(steps: int, rounds: int, warmup: int, seed: int) -> list[dict]:
-    """Plain sum, prioritised and placo on the contact case, interleaved in one run."""
-    prob = manikin_problem(True)
+    """Plain sum, prioritised and placo interleaved in one run, on the 4-port case and on the
+    contact case (lean on the table).  Per case: the ratios of the medians and the medians over
+    the rounds of the per-round ratios (prioritised / plain, plain / placo)."""
     builders = {"manikin": ManikinImpl, "manikin-prioritized": PrioritizedImpl}
     builders["placo"] = PlacoImpl
-    rows = run_case(prob, builders, steps, rounds, warmup, seed)
-    add_ratios(rows)
-    plain = next(r for r in rows if r["variant"] == "manikin")
-    for r in rows:
-        if r["variant"] == "manikin-prioritized":
-            r["ratio_prioritized_over_plain"] = round(r["median_us"] / plain["median_us"], 3)
-    return rows
+    out = []
+    for prob in (manikin_problem(False), manikin_problem(True)):
+        rows = run_case(prob, builders, steps, rounds, warmup, seed)
+        add_ratios(rows)
+        by = {r["variant"]: r for r in rows}
+        plain, prio, placo = by["manikin"], by["manikin-prioritized"], by.get("placo")
+
+        def round_ratio(a: dict, b: dict) -> float:
+            ra = np.array(a["round_median_us"])
+            rb = np.array(b["round_median_us"])
+            return round(float(np.median(ra / rb)), 3)
+
+        prio["ratio_prioritized_over_plain"] = round(prio["median_us"] / plain["median_us"], 3)
+        prio["ratio_prioritized_over_plain_median_of_rounds"] = round_ratio(prio, plain)
+        if placo is not None:
+            plain["ratio_plain_over_placo_median_of_rounds"] = round_ratio(plain, placo)
+        out += rows
+    return out
 
 
 def guided_rows(steps: int, legacy_src: str | None, repeats: int) -> list[dict]:
@@ -835,11 +971,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--warmup", type=int, default=200, help="untimed steps first")
     ap.add_argument(
         "--only",
-        choices=("all", "cases", "scaling", "breakdown", "architectures", "guided", "guided-self"),
+        choices=(
+            "all",
+            "cases",
+            "scaling",
+            "breakdown",
+            "architectures",
+            "guided",
+            "guided-self",
+            "guided-interleaved",
+        ),
         default="all",
         help="the three cases, the scaling run, both (all), the manikin step's breakdown, the "
         "plain / prioritised / placo contact case (architectures) or the guided drill step "
-        "(guided; guided-self: this tree only, one JSON row, used for --legacy-src)",
+        "(guided; guided-self: this tree only, one JSON row, used for --legacy-src; "
+        "guided-interleaved: this tree and --legacy-src in one process, alternating blocks)",
     )
     ap.add_argument(
         "--legacy-src",
@@ -848,7 +994,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--repeats", type=int, default=3, help="A/B repeats of --only guided")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--clock",
+        choices=("wall", "cpu"),
+        default="wall",
+        help="time each step by the wall clock (perf_counter) or by the thread's CPU time",
+    )
     args = ap.parse_args(argv)
+    CLOCK[0] = time.thread_time_ns if args.clock == "cpu" else time.perf_counter_ns
     logging.disable(logging.WARNING)  # pink logs every tiny excursion past a joint limit
     t_start = time.perf_counter()
     info = machine_info()
@@ -863,6 +1016,8 @@ def main(argv: list[str] | None = None) -> int:
         extra["architectures"] = architecture_rows(args.steps, args.rounds, args.warmup, args.seed)
     if args.only == "guided":
         extra["guided"] = guided_rows(args.steps, args.legacy_src, args.repeats)
+    if args.only == "guided-interleaved":
+        extra["guided"] = guided_interleaved(args.steps, args.legacy_src)
     if args.only == "breakdown":
         for prob in (manikin_problem(False), manikin_problem(True), arm_problem("arm")):
             parts += breakdown(prob)
@@ -884,7 +1039,12 @@ def main(argv: list[str] | None = None) -> int:
         "machine": info,
         "date": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "dt_s": DT,
-        "settings": {"steps": args.steps, "rounds": args.rounds, "warmup": args.warmup},
+        "settings": {
+            "steps": args.steps,
+            "rounds": args.rounds,
+            "warmup": args.warmup,
+            "clock": args.clock,
+        },
         "results": results,
         "scaling": scaling,
         **({"breakdown": parts} if parts else {}),
