@@ -481,16 +481,33 @@ def test_control_step_advances_its_own_tank():
 
 
 class _CountingTank(TankedPrioritized):
-    """TankedPrioritized counting its torque evaluations (the P_arch channel's Γ_arch)."""
+    """TankedPrioritized whose step counts the P_arch evaluations it computes (cache misses of
+    the general loop's ``architecture_powers``: Γ_arch from the step's torque map or from
+    ``arch.torque``), see :func:`_count_power_evaluations`."""
 
     calls = 0
 
-    def torque(self, Js, Ws, B_a, grad_U=None):
-        type(self).calls += 1
-        return super().torque(Js, Ws, B_a, grad_U)
+
+@pytest.fixture
+def _count_power_evaluations(monkeypatch):
+    """Count, for a _CountingTank step, the calls of ``architecture_powers`` that compute the
+    powers (not the ones that return the value state_veto computed at the same (q, v))."""
+    from manikin.control.step import _GeneralLoop
+
+    original = _GeneralLoop.architecture_powers
+
+    def counted(self, q, v, W):
+        c = self._state_powers
+        if isinstance(self.arch, _CountingTank) and not (
+            c is not None and c[0] is q and c[1] is v
+        ):
+            _CountingTank.calls += 1
+        return original(self, q, v, W)
+
+    monkeypatch.setattr(_GeneralLoop, "architecture_powers", counted)
 
 
-def test_p_arch_computed_once_per_step():
+def test_p_arch_computed_once_per_step(_count_power_evaluations):
     """The step evaluates P_arch (Γ_arch = arch.torque) once per step: the veto's value is the
     one the tank integrates and simulate records; a vetoed step (γ → 1, loop closed again)
     evaluates it once more, at its new velocity.  Same results as TankedPrioritized."""
