@@ -349,12 +349,21 @@ def add_report(sub: argparse._SubParsersAction) -> None:
         help="comma-separated subset of the scenarios: certificate, eq4, dynamic, "
         "internal_potential, linearised, drill, audit, contacts",
     )
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        metavar="N",
+        help="worker processes for independent scenarios (default: min(2, CPUs); 1: serial, in "
+        "this process); the report is the same for every N",
+    )
     p.set_defaults(func=_cmd_report)
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
     """``manikin report``: exit 0 when every verdict is the expected one (or undecided with a
     reason another check decides), 1 when one is unexpected or a scenario could not run."""
+    from manikin.report.jobs import default_jobs
     from manikin.report.scenarios import run_report
 
     res = run_report(
@@ -364,6 +373,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         progress=not args.no_progress,
         scenarios=None if not args.only else [k.strip() for k in args.only.split(",") if k],
+        jobs=default_jobs() if args.jobs is None else args.jobs,
     )
     unexpected = [v for v in res.verdicts if v.as_expected is False]
     missing = [v for v in res.verdicts if v.verdict == "not available"]

@@ -443,7 +443,8 @@ def scenario_certificates(ctx: ReportContext) -> Section:
         ctx.store.setdefault("prio_pairs", []).append(
             {"ports": _port_label(pair), "min_eig": rp.min_eigs.min(), "n_neg": rp.n_negative}
         )
-    ctx.store["certificate"] = {"spec": spec, "results": results}
+    # for the linearised scenario (plain data: it may run in another process)
+    ctx.store["certificate"] = {"spec": spec, "worst_q": results["prioritized"].worst_q}
     # virtual mechanism: its port map, when the guides module provides one
     vm = _vm_certificate(ctx)
     sec.verdicts.append(vm)
@@ -1256,6 +1257,14 @@ def _balance(run, alpha: float, kappa: float) -> np.ndarray:
     return run.observer.total - kappa * alpha * (run.internal_energy - run.internal_energy[0])
 
 
+def _ip_potential(m, q_ref: np.ndarray) -> _Sum:
+    """The internal potential of scenario 4: the bimanual symmetry spring (h = ``_IP["h"]``) plus
+    joint centring, both about ``q_ref``."""
+    from manikin.control.potentials import JointCentring
+
+    return _Sum([BimanualSymmetryPotential(m, _IP["h"], q_ref), JointCentring(m, center=q_ref)])
+
+
 def scenario_internal_potential(ctx: ReportContext) -> Section:
     from manikin.analysis.passivity import energy_per_cycle, frame_jacobian_fn
     from manikin.control.architectures import (
@@ -1266,17 +1275,15 @@ def scenario_internal_potential(ctx: ReportContext) -> Section:
         largest_passive_alpha,
         worst_case_dissipation,
     )
-    from manikin.control.potentials import JointCentring, SelfProjectivePotential
+    from manikin.control.potentials import SelfProjectivePotential
 
     sec = Section("internal_potential", "4. Internal potential (eqs. 7–8) and the three remedies")
     m, B = ctx.model, ctx.B_a
     p = _IP
     alpha = p["alpha"]
     q_ref = m.neutral()
-    Ub = BimanualSymmetryPotential(m, p["h"], q_ref)
-    Uc = JointCentring(m, center=q_ref)
-    U = _Sum([Ub, Uc])
-    ctx.store["ip"] = {"U": U, "q_ref": q_ref}
+    U = _ip_potential(m, q_ref)
+    ctx.store["ip"] = {"q_ref": q_ref}  # plain data: the linearised scenario rebuilds U from it
     n_main = 2 if ctx.quick else 3
     n_rem = 2
     period = p["period"]
@@ -1615,9 +1622,7 @@ def scenario_linearised(ctx: ReportContext) -> Section:
     cases = []  # (architecture, case label, system, certificate verdict, expected)
     cert = ctx.store.get("certificate")
     if cert is not None:
-        spec = cert["spec"]
-        rp = cert["results"]["prioritized"]
-        q = rp.worst_q
+        spec, q = cert["spec"], cert["worst_q"]
         Js = [f(q) for f in _frame_ports(m, spec)]
         for name, arch in (("plain sum", PlainSum()), ("prioritized", Prioritized(damping=0.0))):
             M = pmat(arch, Js, B)
@@ -1634,8 +1639,8 @@ def scenario_linearised(ctx: ReportContext) -> Section:
             cases.append((name, "springs at the eq. 4 configuration (6D + 3D)", sys_, c))
     ip = ctx.store.get("ip")
     if ip is not None:
-        U, q = ip["U"], ip["q_ref"]
-        H = _hessian(m, U.gradient, q)
+        q = ip["q_ref"]
+        H = _hessian(m, _ip_potential(m, q).gradient, q)
         Js = [
             frame_jacobian_fn(m, "right_palm", slice(0, 3))(q),
             frame_jacobian_fn(m, "left_palm", slice(0, 3))(q),
@@ -2268,6 +2273,34 @@ SCENARIOS: list[tuple[str, Callable[[ReportContext], Section]]] = [
 ]
 
 
+#: What a scenario leaves in ``ctx.store`` for a later one (plain data: it may go to another
+#: process): scenario key → the store entries it exports.
+SCENARIO_EXPORTS: dict[str, tuple[str, ...]] = {
+    "certificate": ("certificate",),
+    "eq4": ("eq4",),
+    "internal_potential": ("ip",),
+}
+
+#: The scenarios whose exports a scenario reads; when they are chosen, it runs after them.
+SCENARIO_NEEDS: dict[str, tuple[str, ...]] = {
+    "linearised": ("certificate", "eq4", "internal_potential"),
+}
+
+
+def run_scenario(key: str, fn: Callable[[ReportContext], Section], ctx: ReportContext) -> Section:
+    """One scenario, timed; an optional one that raises is "not available" with the reason."""
+    t0 = time.perf_counter()
+    if key in OPTIONAL_SCENARIOS:
+        try:
+            sec = fn(ctx)
+        except Exception as exc:  # noqa: BLE001 - another helper's analysis module
+            sec = _failed_section(key, fn, exc)
+    else:
+        sec = fn(ctx)
+    sec.seconds = time.perf_counter() - t0
+    return sec
+
+
 # ================================================================================================
 # the run
 # ================================================================================================
@@ -2323,6 +2356,22 @@ def _check_out(out: Path, overwrite: bool) -> None:
         )
 
 
+def _effective_jobs(jobs: int, chosen: Sequence[tuple[str, Callable]]) -> int:
+    """``jobs`` capped at the number of scenarios; 1 when a scenario function cannot be pickled
+    (a local function: a worker process could not import it)."""
+    import pickle
+
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise InvalidInputError(f"jobs={jobs!r} must be an integer ≥ 1 (1: no worker processes).")
+    jobs = min(jobs, len(chosen))
+    if jobs > 1:
+        try:
+            pickle.dumps([fn for _, fn in chosen])
+        except (pickle.PicklingError, AttributeError, TypeError):
+            return 1
+    return jobs
+
+
 def run_report(
     out: str | Path | None,
     *,
@@ -2332,6 +2381,7 @@ def run_report(
     progress: bool = True,
     scenarios: Sequence[str] | None = None,
     n_configurations: int | None = None,
+    jobs: int = 1,
 ) -> ReportResult:
     """Run the scenarios and write ``out/report.html`` and ``out/verdicts.json``.
 
@@ -2342,6 +2392,9 @@ def run_report(
     two files are written atomically, both or neither: see :mod:`manikin._atomic`).
     ``progress``: a tqdm bar on stderr.  ``scenarios``: a subset of the keys of
     :data:`SCENARIOS`.  ``out=None`` writes nothing (the documents are still returned).
+    ``jobs``: worker processes (:mod:`manikin.report.jobs`; 1 = all in this process, the
+    default); the documents are the same for every value.  Scenario functions that cannot be
+    sent to a worker (not module-level) make the run serial.
     """
     from tqdm import tqdm
 
@@ -2357,6 +2410,7 @@ def run_report(
     if out_path is not None:
         _check_out(out_path, overwrite)
     chosen = [(k, f) for k, f in SCENARIOS if scenarios is None or k in scenarios]
+    jobs = _effective_jobs(jobs, chosen)
     n = int(n_configurations) if n_configurations else (100 if quick else 1000)
     if n < 1:
         raise InvalidInputError(f"n_configurations={n} must be ≥ 1.")
@@ -2372,20 +2426,23 @@ def run_report(
         except ImportError:  # pragma: no cover - threadpoolctl is a dependency
             pass
         bar = tqdm(
-            chosen, desc="manikin report", unit="scenario", disable=not progress, file=sys.stderr
+            total=len(chosen),
+            desc="manikin report",
+            unit="scenario",
+            disable=not progress,
+            file=sys.stderr,
         )
-        for key, fn in bar:
-            bar.set_postfix_str(key)
-            t0 = time.perf_counter()
-            if key in OPTIONAL_SCENARIOS:
-                try:
-                    sec = fn(ctx)
-                except Exception as exc:  # noqa: BLE001 - another helper's analysis module
-                    sec = _failed_section(key, fn, exc)
-            else:
-                sec = fn(ctx)
-            sec.seconds = time.perf_counter() - t0
-            sections.append(sec)
+        if jobs > 1:
+            from manikin.report.jobs import run_in_workers
+
+            sections = run_in_workers(
+                chosen, jobs, seed=ctx.seed, quick=ctx.quick, n_configurations=n, bar=bar
+            )
+        else:
+            for key, fn in chosen:
+                bar.set_postfix_str(key)
+                sections.append(run_scenario(key, fn, ctx))
+                bar.update(1)
         bar.close()
     doc = verdicts_document(
         sections, seed=seed, quick=quick, n_configurations=n, B_desc=B_desc, nv=model.nv
