@@ -653,6 +653,25 @@ def test_observer_refuses_non_finite_ports_named(n, bad):
         passivity_observer(tt, W, V)
 
 
+@pytest.mark.parametrize("n", [50, 70_000])
+def test_observer_refuses_times_not_increasing_on_both_paths(n):
+    """A repeated, decreasing or NaN sample time inside the run is refused on the numpy path and
+    on the compiled one (which checks the steps while it integrates)."""
+    t0 = np.arange(n) * 1e-2
+    W = [np.ones((n, 3)), np.ones((n, 2))]
+    V = [np.ones((n, 3)), np.ones((n, 2))]
+    for k, val, match in (
+        (n // 2, t0[n // 2 - 1], "strictly increasing"),
+        (n // 3, t0[n // 3] - 1.0, "strictly increasing"),
+        (n // 4, np.nan, rf"t.*\[{n // 4}\]"),
+    ):
+        t = t0.copy()
+        t[k] = val
+        with pytest.raises(InvalidInputError, match=match):
+            passivity_observer(t, W, V)
+    assert passivity_observer(t0, W, V).total[-1] == pytest.approx(5 * (n - 1) * 1e-2)
+
+
 def test_certify_draws_the_models_random_configurations(m50):
     """certify's configurations are model.random_configuration(seed + k, margin), bitwise."""
     from manikin.analysis.passivity import _draw_configurations

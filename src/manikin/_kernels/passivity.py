@@ -87,3 +87,69 @@ def integrate_into(power, t, trapezoid, energy, total, p_tot, port_min):  # prag
         if r > err:
             err = r
     return finite, err, floor_sum, i_min
+
+
+@njit(cache=True, inline="always")
+def _row_total(power, k):  # pragma: no cover - compiled
+    """Σ_i power[k, i], left to right (as :func:`integrate_into`'s p_tot)."""
+    s = power[k, 0]
+    for i in range(1, power.shape[1]):
+        s = s + power[k, i]
+    return s
+
+
+@njit(cache=True)
+def integrate_powers_into(power, t, trapezoid, energy, total, port_min):  # pragma: no cover
+    """:func:`integrate_into` in one pass over the samples and without its (N,) total-power
+    array (each row's total is summed where it is used, the same additions in the same order:
+    the same bits).  Returns (finite, increasing, err_raw, floor_sum, i_min): ``increasing`` is
+    False when some ``t[k + 1] − t[k]`` is not > 0 (NaN included); the results are then void."""
+    n, p = power.shape
+    p_k = _row_total(power, 0)  # total power at sample k
+    finite = np.isfinite(p_k)
+    p_even = p_k  # total power at the last even sample (Richardson's sub-grid)
+    for i in range(p):
+        energy[0, i] = 0.0
+        port_min[i] = 0.0
+    total[0] = 0.0
+    floor_sum = 0.0
+    i_min = 0
+    e_min = 0.0
+    err = 0.0
+    e2 = 0.0
+    increasing = True
+    for k in range(n - 1):
+        p_next = _row_total(power, k + 1)
+        if not np.isfinite(p_next):
+            finite = False
+        dt = t[k + 1] - t[k]
+        if not dt > 0.0:
+            increasing = False
+        floor_sum += abs(p_k) * dt
+        tot = 0.0
+        for i in range(p):
+            if trapezoid:
+                inc = (power[k + 1, i] + power[k, i]) * 0.5 * dt
+            else:
+                inc = power[k, i] * dt
+            e = energy[k, i] + inc
+            energy[k + 1, i] = e
+            if e < port_min[i]:
+                port_min[i] = e
+            tot = e if i == 0 else tot + e
+        total[k + 1] = tot
+        if tot < e_min:
+            e_min = tot
+            i_min = k + 1
+        if (k + 1) % 2 == 0:  # Richardson: the same rule on the even samples, b = k + 1 = a + 2
+            d2 = t[k + 1] - t[k - 1]
+            if trapezoid:
+                e2 = e2 + (p_next + p_even) * 0.5 * d2
+            else:
+                e2 = e2 + p_even * d2
+            r = abs(tot - e2)
+            if r > err:
+                err = r
+            p_even = p_next
+        p_k = p_next
+    return finite, increasing, err, floor_sum, i_min

@@ -197,6 +197,122 @@ def _check_ports_finite(name: str, arrs: list[np.ndarray]) -> None:
         check_finite(f"{name}[{i}]", a, "give finite port wrenches and twists")
 
 
+def _observer_inputs(t, W_list, V_list, beta2, rule: str):
+    """Checked inputs of :func:`passivity_observer`: ``(t, Ws, Vs, β²)`` (the end times are
+    checked finite here, the steps > 0 by the path that integrates)."""
+    if rule not in ("rectangle", "trapezoid"):
+        raise InvalidInputError(f"rule={rule!r}; use 'rectangle' (explicit Euler) or 'trapezoid'.")
+    t = np.asarray(t, dtype=float).ravel()
+    n = t.size
+    if n < 2:
+        raise InvalidInputError(f"need at least 2 samples, got {n}.")
+    if not (np.isfinite(t[0]) and np.isfinite(t[-1])):
+        _refuse_times(t)
+    Ws = _as_port_arrays("W_list", W_list, n)
+    Vs = _as_port_arrays("V_list", V_list, n)
+    if len(Ws) != len(Vs) or len(Ws) == 0:
+        raise InvalidInputError(
+            f"{len(Ws)} wrench arrays but {len(Vs)} twist arrays; give one of each per port."
+        )
+    for i, (w, v) in enumerate(zip(Ws, Vs, strict=True)):
+        if w.shape != v.shape:
+            raise InvalidInputError(
+                f"port {i}: wrench shape {w.shape} differs from twist shape {v.shape}."
+            )
+    beta2 = float(beta2)
+    if not np.isfinite(beta2) or beta2 < 0:
+        raise InvalidInputError(f"beta2={beta2} must be finite and ≥ 0 (an energy, J).")
+    return t, Ws, Vs, beta2
+
+
+def _refuse_times(t: np.ndarray) -> None:
+    """Raise the error for sample times that are not finite and strictly increasing."""
+    check_finite("t", t, "give finite sample times")
+    raise InvalidInputError("t must be strictly increasing; sort the samples or drop repeats.")
+
+
+def _sample_steps(t: np.ndarray) -> np.ndarray:
+    """``Δt = diff(t)``, checked > 0 (strictly increasing with finite ends ⇔ increasing and all
+    finite: NaN fails Δt > 0)."""
+    dt = np.diff(t)
+    if not np.all(dt > 0):
+        _refuse_times(t)
+    return dt
+
+
+def _observer_compiled(nb, t, Ws, Vs, rule: str):
+    """The observer's arrays by the compiled kernels (:mod:`manikin._kernels.passivity`: one
+    pass per port for its powers, one pass for everything else, no temporary):
+    ``(power, energy, total, port_min, err_raw, floor_sum, i_min)``, ``err_raw`` the
+    Richardson difference before the division by 2^order − 1."""
+    n, p = t.size, len(Ws)
+    power = np.empty((n, p))
+    energy = np.empty((n, p))
+    total = np.empty(n)
+    port_min = np.empty(p)
+    for i, (w, v) in enumerate(zip(Ws, Vs, strict=True)):
+        nb.port_power_into(w, v, power, i)
+    finite, increasing, err_raw, floor_sum, i_min = nb.integrate_powers_into(
+        power, t, rule == "trapezoid", energy, total, port_min
+    )
+    if not increasing:
+        _refuse_times(t)
+    if not finite:
+        _check_ports_finite("W_list", Ws)
+        _check_ports_finite("V_list", Vs)
+    return power, energy, total, port_min, err_raw, floor_sum, i_min
+
+
+def _observer_numpy(t, Ws, Vs, rule: str):
+    """The observer's arrays with numpy (short runs, or no numba); returns as
+    :func:`_observer_compiled`."""
+    dt = _sample_steps(t)
+    power = np.empty((t.size, len(Ws)))
+    for i, (w, v) in enumerate(zip(Ws, Vs, strict=True)):
+        power[:, i] = np.einsum("ij,ij->i", w, v)
+    p_tot = _row_sum(power)
+    # Finiteness, cheaply: a NaN or inf entry of any W_i or V_i makes its sample's power,
+    # hence p_tot and its sum, non-finite (x·NaN = NaN, 0·inf = NaN, inf − inf = NaN).  Only
+    # then are the inputs scanned, to name the offending entry (a finite overflow passes).
+    if not np.isfinite(p_tot.sum()):
+        _check_ports_finite("W_list", Ws)
+        _check_ports_finite("V_list", Vs)
+    energy = _cumulative(power, dt, rule)
+    total = _row_sum(energy)
+    # Richardson error estimate from the even-indexed sub-grid.
+    err_raw = 0.0
+    if t.size >= 5:
+        e2 = _cumulative(p_tot[::2], np.diff(t[::2]), rule)
+        err_raw = np.max(np.abs(total[::2] - e2))
+    floor_sum = np.sum(np.abs(p_tot[:-1]) * dt)
+    i_min = int(np.argmin(total))
+    # per column: contiguous-ish passes (a min is exact in any order)
+    port_min = np.array([energy[:, i].min() for i in range(energy.shape[1])])
+    return power, energy, total, port_min, err_raw, floor_sum, i_min
+
+
+def _observer_balance(t, total, rule: str, stored_energy, dissipation):
+    """``(E − (S − S₀) − ∫D dt, its max |·|)``, or ``(None, None)`` without S and D."""
+    if stored_energy is None and dissipation is None:
+        return None, None
+    n = total.size
+    bal = np.zeros(n)
+    if stored_energy is not None:
+        s = np.asarray(stored_energy, dtype=float).ravel()
+        if s.shape != (n,):
+            raise InvalidInputError(f"stored_energy has shape {s.shape}, need ({n},).")
+        check_finite("stored_energy", s, "give a finite stored energy (J)")
+        bal = bal + (s - s[0])
+    if dissipation is not None:
+        d = np.asarray(dissipation, dtype=float).ravel()
+        if d.shape != (n,):
+            raise InvalidInputError(f"dissipation has shape {d.shape}, need ({n},).")
+        check_finite("dissipation", d, "give a finite dissipated power (W)")
+        bal = bal + _cumulative(d, np.diff(t), rule)
+    res = total - bal
+    return res, float(np.max(np.abs(res)))
+
+
 def passivity_observer(
     t,
     W_list,
@@ -238,70 +354,17 @@ def passivity_observer(
         ``E = S − S₀ + ∫ D dt``.
     dissipation : optional (N,) dissipated power D(t) ≥ 0 (W), integrated with the same rule.
     """
-    if rule not in ("rectangle", "trapezoid"):
-        raise InvalidInputError(f"rule={rule!r}; use 'rectangle' (explicit Euler) or 'trapezoid'.")
-    t = np.asarray(t, dtype=float).ravel()
+    t, Ws, Vs, beta2 = _observer_inputs(t, W_list, V_list, beta2, rule)
     n = t.size
-    if n < 2:
-        raise InvalidInputError(f"need at least 2 samples, got {n}.")
-    dt = np.diff(t)
-    # strictly increasing with finite ends ⇔ increasing and all finite (NaN fails dt > 0)
-    if not (np.isfinite(t[0]) and np.isfinite(t[-1]) and np.all(dt > 0)):
-        check_finite("t", t, "give finite sample times")
-        raise InvalidInputError("t must be strictly increasing; sort the samples or drop repeats.")
-    Ws = _as_port_arrays("W_list", W_list, n)
-    Vs = _as_port_arrays("V_list", V_list, n)
-    if len(Ws) != len(Vs) or len(Ws) == 0:
-        raise InvalidInputError(
-            f"{len(Ws)} wrench arrays but {len(Vs)} twist arrays; give one of each per port."
-        )
-    for i, (w, v) in enumerate(zip(Ws, Vs, strict=True)):
-        if w.shape != v.shape:
-            raise InvalidInputError(
-                f"port {i}: wrench shape {w.shape} differs from twist shape {v.shape}."
-            )
-    beta2 = float(beta2)
-    if not np.isfinite(beta2) or beta2 < 0:
-        raise InvalidInputError(f"beta2={beta2} must be finite and ≥ 0 (an energy, J).")
     order = 1 if rule == "rectangle" else 2
     nb = _observer_kernels(n * sum(w.shape[1] for w in Ws))
-    power = np.empty((n, len(Ws)))
     if nb is not None:
-        energy = np.empty((n, len(Ws)))
-        total = np.empty(n)
-        p_tot = np.empty(n)
-        port_min = np.empty(len(Ws))
-        for i, (w, v) in enumerate(zip(Ws, Vs, strict=True)):
-            nb.port_power_into(w, v, power, i)
-        finite, err_raw, floor_sum, i_min = nb.integrate_into(
-            power, t, rule == "trapezoid", energy, total, p_tot, port_min
+        power, energy, total, port_min, err_raw, floor_sum, i_min = _observer_compiled(
+            nb, t, Ws, Vs, rule
         )
-        if not finite:
-            _check_ports_finite("W_list", Ws)
-            _check_ports_finite("V_list", Vs)
-        err = float(err_raw / (2**order - 1)) if n >= 5 else 0.0
     else:
-        for i, (w, v) in enumerate(zip(Ws, Vs, strict=True)):
-            power[:, i] = np.einsum("ij,ij->i", w, v)
-        p_tot = _row_sum(power)
-        # Finiteness, cheaply: a NaN or inf entry of any W_i or V_i makes its sample's power,
-        # hence p_tot and its sum, non-finite (x·NaN = NaN, 0·inf = NaN, inf − inf = NaN).  Only
-        # then are the inputs scanned, to name the offending entry (a finite overflow passes).
-        if not np.isfinite(p_tot.sum()):
-            _check_ports_finite("W_list", Ws)
-            _check_ports_finite("V_list", Vs)
-        energy = _cumulative(power, dt, rule)
-        total = _row_sum(energy)
-        # Richardson error estimate from the even-indexed sub-grid.
-        if n >= 5:
-            e2 = _cumulative(p_tot[::2], np.diff(t[::2]), rule)
-            err = float(np.max(np.abs(total[::2] - e2)) / (2**order - 1))
-        else:
-            err = 0.0
-        floor_sum = np.sum(np.abs(p_tot[:-1]) * dt)
-        i_min = int(np.argmin(total))
-        # per column: contiguous-ish passes (a min is exact in any order)
-        port_min = np.array([energy[:, i].min() for i in range(energy.shape[1])])
+        power, energy, total, port_min, err_raw, floor_sum, i_min = _observer_numpy(t, Ws, Vs, rule)
+    err = float(err_raw / (2**order - 1)) if n >= 5 else 0.0
     floor = 64 * np.finfo(float).eps * float(floor_sum + beta2 + 1e-300)
     if tol is None:
         tol_used = 2.0 * err + floor
@@ -311,24 +374,7 @@ def passivity_observer(
             raise InvalidInputError(f"tol={tol} must be finite and ≥ 0 (J).")
     i_min = int(i_min)
     min_total = float(total[i_min])
-    res = None
-    max_res = None
-    if stored_energy is not None or dissipation is not None:
-        bal = np.zeros(n)
-        if stored_energy is not None:
-            s = np.asarray(stored_energy, dtype=float).ravel()
-            if s.shape != (n,):
-                raise InvalidInputError(f"stored_energy has shape {s.shape}, need ({n},).")
-            check_finite("stored_energy", s, "give a finite stored energy (J)")
-            bal = bal + (s - s[0])
-        if dissipation is not None:
-            d = np.asarray(dissipation, dtype=float).ravel()
-            if d.shape != (n,):
-                raise InvalidInputError(f"dissipation has shape {d.shape}, need ({n},).")
-            check_finite("dissipation", d, "give a finite dissipated power (W)")
-            bal = bal + _cumulative(d, dt, rule)
-        res = total - bal
-        max_res = float(np.max(np.abs(res)))
+    res, max_res = _observer_balance(t, total, rule, stored_energy, dissipation)
     return ObserverResult(
         t=t,
         power=power,
@@ -358,6 +404,75 @@ def _first_attr(obj, names: Sequence[str]):
     return None
 
 
+def _trajectory_ports(traj):
+    """``(t, W, V)`` of a recorded trajectory, the per-port lists in ``port_names`` order."""
+    t = _first_attr(traj, ("t", "time", "times"))
+    W = _first_attr(traj, ("W", "wrenches", "port_wrenches"))
+    V = _first_attr(traj, ("V", "twists", "port_twists"))
+    if t is None or W is None or V is None:
+        raise InvalidInputError(
+            "the trajectory needs attributes t, W (per-port wrenches) and V (per-port twists); "
+            "pass the arrays to passivity_observer directly otherwise."
+        )
+    if isinstance(W, dict):
+        names = _first_attr(traj, ("port_names",))
+        keys = list(names) if names is not None else list(W.keys())
+        missing = [k for k in keys if k not in W or k not in V]
+        if missing:
+            raise InvalidInputError(f"ports {missing} have no wrench or twist record.")
+        W = [W[k] for k in keys]
+        V = [V[k] for k in keys]
+    return t, W, V
+
+
+def _trajectory_storage(traj, n: int):
+    """The manikin's stored energy S (N,) (J): ``stored_energy``, else kinetic + potential,
+    else ``None``."""
+    S = _first_attr(traj, ("stored_energy",))
+    if S is None:
+        kin = _first_attr(traj, ("kinetic",))
+        pot = _first_attr(traj, ("potential",))
+        if kin is not None or pot is not None:
+            S = np.zeros(n)
+            for x in (kin, pot):
+                if x is not None:
+                    S = S + np.asarray(x, dtype=float).ravel()
+    return S
+
+
+def _trajectory_dissipation(traj):
+    """The dissipated power D (N,) (W): ``dissipation`` / ``dissipated_power``, else
+    ``dissipation_Ba`` (+ ``constraint_power``), else ``None``."""
+    D = _first_attr(traj, ("dissipation", "dissipated_power"))
+    if D is None:
+        dba = _first_attr(traj, ("dissipation_Ba",))
+        if dba is not None:
+            D = np.asarray(dba, dtype=float).ravel()
+            cp = _first_attr(traj, ("constraint_power",))
+            if cp is not None:
+                D = D + np.asarray(cp, dtype=float).ravel()
+    return D
+
+
+def _trajectory_rule(traj) -> str:
+    """The quadrature for the trajectory's integrator (see :func:`observer_from_trajectory`)."""
+    meta = _first_attr(traj, ("metadata",))
+    integ = None
+    if isinstance(meta, dict):
+        # manikin.simulate writes metadata["parameters"]["integrator"]; a flat
+        # metadata["integrator"] (hand-made trajectories) is read too.
+        params = meta.get("parameters")
+        if isinstance(params, dict):
+            integ = params.get("integrator")
+        if integ is None:
+            integ = meta.get("integrator")
+    if integ is None:
+        integ = _first_attr(traj, ("integrator", "quadrature"))
+    if isinstance(integ, str) and integ.lower() in ("trapezoid", "rk4", "rkmk4"):
+        return "trapezoid"
+    return "rectangle"
+
+
 def observer_from_trajectory(
     traj, beta2: float | None = None, tol: float | None = None, *, rule: str | None = None
 ) -> ObserverResult:
@@ -384,39 +499,9 @@ def observer_from_trajectory(
     (``"euler"`` → rectangle; ``"rkmk4"``, ``"rk4"``, ``"trapezoid"`` → trapezoid), else
     rectangle.
     """
-    t = _first_attr(traj, ("t", "time", "times"))
-    W = _first_attr(traj, ("W", "wrenches", "port_wrenches"))
-    V = _first_attr(traj, ("V", "twists", "port_twists"))
-    if t is None or W is None or V is None:
-        raise InvalidInputError(
-            "the trajectory needs attributes t, W (per-port wrenches) and V (per-port twists); "
-            "pass the arrays to passivity_observer directly otherwise."
-        )
-    if isinstance(W, dict):
-        names = _first_attr(traj, ("port_names",))
-        keys = list(names) if names is not None else list(W.keys())
-        missing = [k for k in keys if k not in W or k not in V]
-        if missing:
-            raise InvalidInputError(f"ports {missing} have no wrench or twist record.")
-        W = [W[k] for k in keys]
-        V = [V[k] for k in keys]
-    S = _first_attr(traj, ("stored_energy",))
-    if S is None:
-        kin = _first_attr(traj, ("kinetic",))
-        pot = _first_attr(traj, ("potential",))
-        if kin is not None or pot is not None:
-            S = np.zeros(len(np.ravel(t)))
-            for x in (kin, pot):
-                if x is not None:
-                    S = S + np.asarray(x, dtype=float).ravel()
-    D = _first_attr(traj, ("dissipation", "dissipated_power"))
-    if D is None:
-        dba = _first_attr(traj, ("dissipation_Ba",))
-        if dba is not None:
-            D = np.asarray(dba, dtype=float).ravel()
-            cp = _first_attr(traj, ("constraint_power",))
-            if cp is not None:
-                D = D + np.asarray(cp, dtype=float).ravel()
+    t, W, V = _trajectory_ports(traj)
+    S = _trajectory_storage(traj, len(np.ravel(t)))
+    D = _trajectory_dissipation(traj)
     if beta2 is None:
         b = _first_attr(traj, ("beta2",))
         if b is not None:
@@ -426,22 +511,7 @@ def observer_from_trajectory(
         else:
             beta2 = 0.0
     if rule is None:
-        meta = _first_attr(traj, ("metadata",))
-        integ = None
-        if isinstance(meta, dict):
-            # manikin.simulate writes metadata["parameters"]["integrator"]; a flat
-            # metadata["integrator"] (hand-made trajectories) is read too.
-            params = meta.get("parameters")
-            if isinstance(params, dict):
-                integ = params.get("integrator")
-            if integ is None:
-                integ = meta.get("integrator")
-        if integ is None:
-            integ = _first_attr(traj, ("integrator", "quadrature"))
-        if isinstance(integ, str) and integ.lower() in ("trapezoid", "rk4", "rkmk4"):
-            rule = "trapezoid"
-        else:
-            rule = "rectangle"
+        rule = _trajectory_rule(traj)
     return passivity_observer(
         t, W, V, beta2=max(beta2, 0.0), tol=tol, rule=rule, stored_energy=S, dissipation=D
     )
