@@ -27,22 +27,30 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
-__all__ = ["default_jobs", "run_in_workers", "WORKER_ORDER"]
+__all__ = ["default_jobs", "run_in_workers", "WORKER_ORDER", "COMPILED_KERNEL_SCENARIOS"]
 
-#: The order in which waiting scenarios go to a free worker: the longest first (CPU seconds of a
-#: full serial run, benchmarks/RESULTS.md), so that two workers finish close together; the
-#: internal potential early because the linearised scenario waits for it.  Keys not listed
-#: (a caller's own scenarios) follow in report order.
+#: The order in which waiting scenarios go to a free worker: roughly the longest first (CPU
+#: seconds of a serial run, benchmarks/RESULTS.md), the certificate first (see
+#: :data:`COMPILED_KERNEL_SCENARIOS`), eq. 4 early because the linearised scenario waits for it
+#: with the certificate and the internal potential.  Keys not listed (a caller's own scenarios)
+#: follow in report order.
 WORKER_ORDER = (
-    "internal_potential",
-    "drill",
-    "dynamic",
     "certificate",
-    "linearised",
-    "audit",
-    "contacts",
+    "internal_potential",
     "eq4",
+    "dynamic",
+    "drill",
+    "linearised",
+    "contacts",
+    "audit",
 )
+
+#: Scenarios that run the compiled step and constraint-stage kernels (numba, ``cache=True``).
+#: On a fresh clone the first of them compiles the kernels (~25 s of CPU) and writes the cache;
+#: it runs alone among them, so that the others load that cache instead of compiling the same
+#: kernels at the same time in the other worker (the internal potential, eq. 4 and the audit
+#: use no compiled kernel and fill the other worker meanwhile).
+COMPILED_KERNEL_SCENARIOS = frozenset({"certificate", "drill", "dynamic", "contacts"})
 
 # per worker process: the model and the BLAS limit, made once
 _WORKER: dict[str, Any] = {}
@@ -121,6 +129,14 @@ class _Scheduler:
             store.update(self.exports.get(d, {}))
         return store
 
+    def kernels_cached(self, running: dict, starting: list) -> bool:
+        """Whether a scenario of :data:`COMPILED_KERNEL_SCENARIOS` may start: one of them has
+        finished (the kernels are compiled and cached), or none is running or starting."""
+        if any(k in COMPILED_KERNEL_SCENARIOS for k in self.sections):
+            return True
+        busy = [*running.values(), *(k for k, _ in starting)]
+        return not any(k in COMPILED_KERNEL_SCENARIOS for k in busy)
+
     def take(self, key: str) -> None:
         self.waiting = [(k, f) for k, f in self.waiting if k != key]
 
@@ -171,10 +187,12 @@ def _startable(plan: _Scheduler, running: dict[Future, str], jobs: int) -> list:
     ran beside others) only alone, so that a second loss names it."""
     if any(k in plan.suspects for k in running.values()):
         return []
-    out = []
+    out: list = []
     for key, fn in plan.ready():
         if len(running) + len(out) >= jobs:
             break
+        if key in COMPILED_KERNEL_SCENARIOS and not plan.kernels_cached(running, out):
+            continue
         if key in plan.suspects:
             if not running and not out:
                 out.append((key, fn))
@@ -206,6 +224,8 @@ def run_in_workers(
                 running[pool.submit(_run_task, *args)] = key
                 started.setdefault(key, time.perf_counter())
                 plan.take(key)
+            if not running:  # pragma: no cover - the needs are among the chosen scenarios
+                raise RuntimeError(f"report scenarios {plan.waiting} can never start")
             if bar is not None:
                 bar.set_postfix_str(", ".join(running.values()))
             done, _ = wait(list(running), return_when=FIRST_COMPLETED)

@@ -1602,12 +1602,10 @@ def _figure_or_reason(x, reason: str, prec: int = 4) -> str:
     return _fmt(x, prec)
 
 
-def scenario_linearised(ctx: ReportContext) -> Section:
-    from manikin.analysis.lti import (
-        frequency_passive,
-        internal_potential_system,
-        spring_port_system,
-    )
+def _linearised_cases(ctx: ReportContext) -> list[tuple]:
+    """The linearised systems ``[(architecture, case label, system, certificate or None)]``
+    from what the certificate, eq. 4 and internal-potential scenarios exported."""
+    from manikin.analysis.lti import internal_potential_system, spring_port_system
     from manikin.analysis.passivity import frame_jacobian_fn, power_certificate
     from manikin.control.architectures import (
         ExtendedProjection,
@@ -1617,26 +1615,23 @@ def scenario_linearised(ctx: ReportContext) -> Section:
     )
     from manikin.control.architectures import power_matrix as pmat
 
-    sec = Section("linearised", "5. Linearised check: KYP LMI and frequency sweep")
     m, B = ctx.model, ctx.B_a
-    cases = []  # (architecture, case label, system, certificate verdict, expected)
+    cases = []  # (architecture, case label, system, certificate verdict)
+    springs = []  # (case label, port Jacobians)
     cert = ctx.store.get("certificate")
     if cert is not None:
         spec, q = cert["spec"], cert["worst_q"]
         Js = [f(q) for f in _frame_ports(m, spec)]
-        for name, arch in (("plain sum", PlainSum()), ("prioritized", Prioritized(damping=0.0))):
-            M = pmat(arch, Js, B)
-            c = power_certificate(M, [J.shape[0] for J in Js])
-            sys_ = spring_port_system(M, 20.0 * np.eye(M.shape[0]))
-            cases.append((name, "springs at the worst certificate configuration", sys_, c))
+        springs.append(("springs at the worst certificate configuration", Js))
     eq4 = ctx.store.get("eq4")
     if eq4 is not None:
-        Js = [eq4["J1"], eq4["J2"]]
+        springs.append(("springs at the eq. 4 configuration (6D + 3D)", [eq4["J1"], eq4["J2"]]))
+    for label, Js in springs:
         for name, arch in (("plain sum", PlainSum()), ("prioritized", Prioritized(damping=0.0))):
             M = pmat(arch, Js, B)
             c = power_certificate(M, [J.shape[0] for J in Js])
             sys_ = spring_port_system(M, 20.0 * np.eye(M.shape[0]))
-            cases.append((name, "springs at the eq. 4 configuration (6D + 3D)", sys_, c))
+            cases.append((name, label, sys_, c))
     ip = ctx.store.get("ip")
     if ip is not None:
         q = ip["q_ref"]
@@ -1658,36 +1653,50 @@ def scenario_linearised(ctx: ReportContext) -> Section:
             G = -alpha * np.linalg.solve(B, P.T @ H)
             sys_ = _controllable_part(internal_potential_system(Js, arch.port_maps(Js, B), G))
             cases.append((name, "internal potential linearised at its minimum", sys_, None))
+    return cases
+
+
+def _linearised_decision(name: str, k, f, c, ip) -> tuple[str, str, bool, str]:
+    """Which check decides a linearised case: the KYP LMI when it decided; else the certificate
+    (exact for springs on a memoryless architecture, K ≻ 0); else the frequency sweep.  Returns
+    (case verdict, decided by, the independent verdict, its description)."""
+    if c is not None:
+        other = c.passive
+        other_txt = f"certificate λ_min = {_fmt(c.min_eig)}"
+    else:
+        other = {
+            "plain sum": True,
+            "extended projection": True,
+            "projected potential (eq. 7)": bool(ip.get("proj_passive", False)),
+        }[name]
+        other_txt = "time-domain verdict of scenario 4: " + (PASSIVE if other else NOT_PASSIVE)
+    if k.decided:
+        case_verdict, decided_by = k.status, "KYP LMI"
+    elif c is not None:
+        case_verdict = _passive(c.passive)
+        decided_by = "power certificate (KYP undecided; exact here: passive iff sym(M) ⪰ 0)"
+    else:
+        case_verdict = _passive(f.passive)
+        decided_by = "frequency sweep (KYP undecided; " + (
+            "a necessary test: G(jω) + G(jω)ᴴ ⪰ 0 on 400 frequencies and ω = ∞)"
+            if f.passive
+            else "counterexample: G(jω) + G(jω)ᴴ has a negative eigenvalue or a pole is unstable)"
+        )
+    return case_verdict, decided_by, other, other_txt
+
+
+def scenario_linearised(ctx: ReportContext) -> Section:
+    from manikin.analysis.lti import frequency_passive
+
+    sec = Section("linearised", "5. Linearised check: KYP LMI and frequency sweep")
+    ip = ctx.store.get("ip")
+    cases = _linearised_cases(ctx)
     rows = []
     merged: dict[str, Verdict] = {}
     for name, label, sys_, c in cases:
         k, k_rel = _kyp(sys_)
         f = frequency_passive(sys_, tol=1e-6)
-        if c is not None:
-            other = c.passive
-            other_txt = f"certificate λ_min = {_fmt(c.min_eig)}"
-        else:
-            other = {
-                "plain sum": True,
-                "extended projection": True,
-                "projected potential (eq. 7)": bool(ip.get("proj_passive", False)),
-            }[name]
-            other_txt = "time-domain verdict of scenario 4: " + (PASSIVE if other else NOT_PASSIVE)
-        # which check decides the case: the KYP LMI when it decided; else the certificate (exact
-        # for springs on a memoryless architecture, K ≻ 0); else the frequency sweep
-        if k.decided:
-            case_verdict, decided_by = k.status, "KYP LMI"
-        elif c is not None:
-            case_verdict = _passive(c.passive)
-            decided_by = "power certificate (KYP undecided; exact here: passive iff sym(M) ⪰ 0)"
-        else:
-            case_verdict = _passive(f.passive)
-            decided_by = "frequency sweep (KYP undecided; " + (
-                "a necessary test: G(jω) + G(jω)ᴴ ⪰ 0 on 400 frequencies and ω = ∞)"
-                if f.passive
-                else "counterexample: G(jω) + G(jω)ᴴ has a negative eigenvalue or a pole "
-                "is unstable)"
-            )
+        case_verdict, decided_by, other, other_txt = _linearised_decision(name, k, f, c, ip)
         decided = [f.passive, other] + ([k.passive] if k.decided else [])
         agree = bool(all(d == decided[0] for d in decided))
         kyp_cell = k.status if k.decided else f"undecided → {case_verdict} by {decided_by}"
