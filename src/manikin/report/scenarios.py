@@ -289,21 +289,41 @@ class BimanualSymmetryPotential:
         q_ref: np.ndarray,
         frames: tuple[str, str] = ("right_palm", "left_palm"),
     ):
-        from manikin.analysis.passivity import frame_jacobian_fn, frame_position_fn
+        from manikin.analysis.passivity import frame_jacobian_fn
 
         if not (np.isfinite(h) and h >= 0):
             raise InvalidInputError(f"h={h} must be finite and ≥ 0 (N/m).")
         self.model = getattr(model, "model", model)
+        for f in frames:
+            if not self.model.existFrame(f):
+                raise InvalidInputError(f"model has no frame {f!r}.")
         self.h = float(h)
         self.S = np.diag([1.0, -1.0, 1.0])
-        self._xr = frame_position_fn(model, frames[0])
-        self._xl = frame_position_fn(model, frames[1])
+        self._fids = [self.model.getFrameId(f) for f in frames]
+        self._data = self.model.createData()
+        self._last: tuple[bytes, np.ndarray] | None = None  # (q, e) of the last error()
         self._jr = frame_jacobian_fn(model, frames[0], slice(0, 3))
         self._jl = frame_jacobian_fn(model, frames[1], slice(0, 3))
-        self.c = self._xr(q_ref) - self.S @ self._xl(q_ref)
+        xr, xl = self._positions(q_ref)
+        self.c = xr - self.S @ xl
+
+    def _positions(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World positions of the two frames (m), one forward-kinematics pass for both."""
+        import pinocchio as pin
+
+        pin.framesForwardKinematics(self.model, self._data, np.asarray(q, float))
+        return tuple(self._data.oMf[f].translation.copy() for f in self._fids)
 
     def error(self, q: np.ndarray) -> np.ndarray:
-        return self._xr(q) - self.S @ self._xl(q) - self.c
+        """``x_r − S x_l − c`` (m); the last one is kept (a step asks for the value and the
+        gradient at the same q)."""
+        key = np.asarray(q, float).tobytes()
+        if self._last is not None and self._last[0] == key:
+            return self._last[1].copy()
+        xr, xl = self._positions(q)
+        e = xr - self.S @ xl - self.c
+        self._last = (key, e.copy())
+        return e
 
     def value(self, q: np.ndarray) -> float:
         e = self.error(q)
