@@ -58,14 +58,19 @@ def _median_time(fn, repeats: int) -> tuple[float, float, float]:
     return float(np.median(ts)), float(np.percentile(ts, 10)), float(np.percentile(ts, 90))
 
 
-def _ab(fns: dict, repeats: int) -> dict:
-    """Time each callable of ``fns`` alternately, ``repeats`` rounds; per-impl lists of times."""
+def _ab(fns: dict, repeats: int, cpu: dict | None = None) -> dict:
+    """Time each callable of ``fns`` alternately, ``repeats`` rounds; per-impl lists of wall
+    times (and of CPU times, ``time.process_time``, into ``cpu`` when given: on a shared
+    machine they are less disturbed by the other processes than the wall times)."""
     ts = {k: [] for k in fns}
     for _ in range(repeats):
         for k, f in fns.items():
+            c0 = time.process_time()
             t0 = time.perf_counter()
             f()
             ts[k].append(time.perf_counter() - t0)
+            if cpu is not None:
+                cpu.setdefault(k, []).append(time.process_time() - c0)
     return ts
 
 
@@ -91,7 +96,8 @@ def bench_observer(n: int, repeats: int, seed: int = 0) -> list[dict]:
             out["before"] = passivity_observer_before(t, W, V, rule=r)
 
         after()  # compile / warm up outside the timing
-        ts = _ab({"after": after, "before": before}, repeats)
+        cpu: dict = {}
+        ts = _ab({"after": after, "before": before}, repeats, cpu)
         a, b = out["after"], out["before"]
         diff = {
             k: _rel_diff(getattr(a, k), getattr(b, k))
@@ -110,6 +116,7 @@ def bench_observer(n: int, repeats: int, seed: int = 0) -> list[dict]:
                     "median_ms": 1e3 * float(np.median(x)),
                     "p10_ms": 1e3 * float(np.percentile(x, 10)),
                     "p90_ms": 1e3 * float(np.percentile(x, 90)),
+                    "cpu_median_ms": 1e3 * float(np.median(cpu[impl])),
                     **(
                         {
                             "speedup_median_ratio": ratio,
@@ -198,10 +205,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--samples", type=int, default=1_000_000)
     ap.add_argument("--configs", type=int, default=1000)
     ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--observer-only", action="store_true", help="skip the certificate cases")
     args = ap.parse_args(argv)
-    results = bench_observer(args.samples, args.repeats) + bench_certificates(
-        args.configs, max(3, args.repeats // 2)
-    )
+    results = bench_observer(args.samples, args.repeats)
+    if not args.observer_only:
+        results += bench_certificates(args.configs, max(3, args.repeats // 2))
     doc = {
         "machine": machine_info(),
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
@@ -223,7 +231,8 @@ def main(argv: list[str] | None = None) -> int:
             print(
                 f"observer {r['impl']:6s} {r['rule']:9s} {r['samples']:>8d} samples:"
                 f" median {r['median_ms']:.1f} ms"
-                f" (p10 {r['p10_ms']:.1f}, p90 {r['p90_ms']:.1f}){extra}"
+                f" (p10 {r['p10_ms']:.1f}, p90 {r['p90_ms']:.1f}; CPU {r['cpu_median_ms']:.1f} ms)"
+                f"{extra}"
             )
         elif r["case"] == "certify":
             lo, hi = r["configs_per_s_p10_p90"]
