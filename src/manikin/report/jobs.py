@@ -242,6 +242,7 @@ def run_in_workers(
                 pool = _new_pool(jobs)
             if bar is not None:
                 bar.n = len(plan.sections)
+                bar.set_postfix_str(", ".join(running.values()), refresh=False)
                 bar.refresh()
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
