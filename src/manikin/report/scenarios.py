@@ -289,21 +289,41 @@ class BimanualSymmetryPotential:
         q_ref: np.ndarray,
         frames: tuple[str, str] = ("right_palm", "left_palm"),
     ):
-        from manikin.analysis.passivity import frame_jacobian_fn, frame_position_fn
+        from manikin.analysis.passivity import frame_jacobian_fn
 
         if not (np.isfinite(h) and h >= 0):
             raise InvalidInputError(f"h={h} must be finite and ≥ 0 (N/m).")
         self.model = getattr(model, "model", model)
+        for f in frames:
+            if not self.model.existFrame(f):
+                raise InvalidInputError(f"model has no frame {f!r}.")
         self.h = float(h)
         self.S = np.diag([1.0, -1.0, 1.0])
-        self._xr = frame_position_fn(model, frames[0])
-        self._xl = frame_position_fn(model, frames[1])
+        self._fids = [self.model.getFrameId(f) for f in frames]
+        self._data = self.model.createData()
+        self._last: tuple[bytes, np.ndarray] | None = None  # (q, e) of the last error()
         self._jr = frame_jacobian_fn(model, frames[0], slice(0, 3))
         self._jl = frame_jacobian_fn(model, frames[1], slice(0, 3))
-        self.c = self._xr(q_ref) - self.S @ self._xl(q_ref)
+        xr, xl = self._positions(q_ref)
+        self.c = xr - self.S @ xl
+
+    def _positions(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World positions of the two frames (m), one forward-kinematics pass for both."""
+        import pinocchio as pin
+
+        pin.framesForwardKinematics(self.model, self._data, np.asarray(q, float))
+        return tuple(self._data.oMf[f].translation.copy() for f in self._fids)
 
     def error(self, q: np.ndarray) -> np.ndarray:
-        return self._xr(q) - self.S @ self._xl(q) - self.c
+        """``x_r − S x_l − c`` (m); the last one is kept (a step asks for the value and the
+        gradient at the same q)."""
+        key = np.asarray(q, float).tobytes()
+        if self._last is not None and self._last[0] == key:
+            return self._last[1].copy()
+        xr, xl = self._positions(q)
+        e = xr - self.S @ xl - self.c
+        self._last = (key, e.copy())
+        return e
 
     def value(self, q: np.ndarray) -> float:
         e = self.error(q)
@@ -443,7 +463,8 @@ def scenario_certificates(ctx: ReportContext) -> Section:
         ctx.store.setdefault("prio_pairs", []).append(
             {"ports": _port_label(pair), "min_eig": rp.min_eigs.min(), "n_neg": rp.n_negative}
         )
-    ctx.store["certificate"] = {"spec": spec, "results": results}
+    # for the linearised scenario (plain data: it may run in another process)
+    ctx.store["certificate"] = {"spec": spec, "worst_q": results["prioritized"].worst_q}
     # virtual mechanism: its port map, when the guides module provides one
     vm = _vm_certificate(ctx)
     sec.verdicts.append(vm)
@@ -1256,6 +1277,14 @@ def _balance(run, alpha: float, kappa: float) -> np.ndarray:
     return run.observer.total - kappa * alpha * (run.internal_energy - run.internal_energy[0])
 
 
+def _ip_potential(m, q_ref: np.ndarray) -> _Sum:
+    """The internal potential of scenario 4: the bimanual symmetry spring (h = ``_IP["h"]``) plus
+    joint centring, both about ``q_ref``."""
+    from manikin.control.potentials import JointCentring
+
+    return _Sum([BimanualSymmetryPotential(m, _IP["h"], q_ref), JointCentring(m, center=q_ref)])
+
+
 def scenario_internal_potential(ctx: ReportContext) -> Section:
     from manikin.analysis.passivity import energy_per_cycle, frame_jacobian_fn
     from manikin.control.architectures import (
@@ -1266,17 +1295,15 @@ def scenario_internal_potential(ctx: ReportContext) -> Section:
         largest_passive_alpha,
         worst_case_dissipation,
     )
-    from manikin.control.potentials import JointCentring, SelfProjectivePotential
+    from manikin.control.potentials import SelfProjectivePotential
 
     sec = Section("internal_potential", "4. Internal potential (eqs. 7–8) and the three remedies")
     m, B = ctx.model, ctx.B_a
     p = _IP
     alpha = p["alpha"]
     q_ref = m.neutral()
-    Ub = BimanualSymmetryPotential(m, p["h"], q_ref)
-    Uc = JointCentring(m, center=q_ref)
-    U = _Sum([Ub, Uc])
-    ctx.store["ip"] = {"U": U, "q_ref": q_ref}
+    U = _ip_potential(m, q_ref)
+    ctx.store["ip"] = {"q_ref": q_ref}  # plain data: the linearised scenario rebuilds U from it
     n_main = 2 if ctx.quick else 3
     n_rem = 2
     period = p["period"]
@@ -1595,12 +1622,10 @@ def _figure_or_reason(x, reason: str, prec: int = 4) -> str:
     return _fmt(x, prec)
 
 
-def scenario_linearised(ctx: ReportContext) -> Section:
-    from manikin.analysis.lti import (
-        frequency_passive,
-        internal_potential_system,
-        spring_port_system,
-    )
+def _linearised_cases(ctx: ReportContext) -> list[tuple]:
+    """The linearised systems ``[(architecture, case label, system, certificate or None)]``
+    from what the certificate, eq. 4 and internal-potential scenarios exported."""
+    from manikin.analysis.lti import internal_potential_system, spring_port_system
     from manikin.analysis.passivity import frame_jacobian_fn, power_certificate
     from manikin.control.architectures import (
         ExtendedProjection,
@@ -1610,32 +1635,27 @@ def scenario_linearised(ctx: ReportContext) -> Section:
     )
     from manikin.control.architectures import power_matrix as pmat
 
-    sec = Section("linearised", "5. Linearised check: KYP LMI and frequency sweep")
     m, B = ctx.model, ctx.B_a
-    cases = []  # (architecture, case label, system, certificate verdict, expected)
+    cases = []  # (architecture, case label, system, certificate verdict)
+    springs = []  # (case label, port Jacobians)
     cert = ctx.store.get("certificate")
     if cert is not None:
-        spec = cert["spec"]
-        rp = cert["results"]["prioritized"]
-        q = rp.worst_q
+        spec, q = cert["spec"], cert["worst_q"]
         Js = [f(q) for f in _frame_ports(m, spec)]
-        for name, arch in (("plain sum", PlainSum()), ("prioritized", Prioritized(damping=0.0))):
-            M = pmat(arch, Js, B)
-            c = power_certificate(M, [J.shape[0] for J in Js])
-            sys_ = spring_port_system(M, 20.0 * np.eye(M.shape[0]))
-            cases.append((name, "springs at the worst certificate configuration", sys_, c))
+        springs.append(("springs at the worst certificate configuration", Js))
     eq4 = ctx.store.get("eq4")
     if eq4 is not None:
-        Js = [eq4["J1"], eq4["J2"]]
+        springs.append(("springs at the eq. 4 configuration (6D + 3D)", [eq4["J1"], eq4["J2"]]))
+    for label, Js in springs:
         for name, arch in (("plain sum", PlainSum()), ("prioritized", Prioritized(damping=0.0))):
             M = pmat(arch, Js, B)
             c = power_certificate(M, [J.shape[0] for J in Js])
             sys_ = spring_port_system(M, 20.0 * np.eye(M.shape[0]))
-            cases.append((name, "springs at the eq. 4 configuration (6D + 3D)", sys_, c))
+            cases.append((name, label, sys_, c))
     ip = ctx.store.get("ip")
     if ip is not None:
-        U, q = ip["U"], ip["q_ref"]
-        H = _hessian(m, U.gradient, q)
+        q = ip["q_ref"]
+        H = _hessian(m, _ip_potential(m, q).gradient, q)
         Js = [
             frame_jacobian_fn(m, "right_palm", slice(0, 3))(q),
             frame_jacobian_fn(m, "left_palm", slice(0, 3))(q),
@@ -1653,36 +1673,50 @@ def scenario_linearised(ctx: ReportContext) -> Section:
             G = -alpha * np.linalg.solve(B, P.T @ H)
             sys_ = _controllable_part(internal_potential_system(Js, arch.port_maps(Js, B), G))
             cases.append((name, "internal potential linearised at its minimum", sys_, None))
+    return cases
+
+
+def _linearised_decision(name: str, k, f, c, ip) -> tuple[str, str, bool, str]:
+    """Which check decides a linearised case: the KYP LMI when it decided; else the certificate
+    (exact for springs on a memoryless architecture, K ≻ 0); else the frequency sweep.  Returns
+    (case verdict, decided by, the independent verdict, its description)."""
+    if c is not None:
+        other = c.passive
+        other_txt = f"certificate λ_min = {_fmt(c.min_eig)}"
+    else:
+        other = {
+            "plain sum": True,
+            "extended projection": True,
+            "projected potential (eq. 7)": bool(ip.get("proj_passive", False)),
+        }[name]
+        other_txt = "time-domain verdict of scenario 4: " + (PASSIVE if other else NOT_PASSIVE)
+    if k.decided:
+        case_verdict, decided_by = k.status, "KYP LMI"
+    elif c is not None:
+        case_verdict = _passive(c.passive)
+        decided_by = "power certificate (KYP undecided; exact here: passive iff sym(M) ⪰ 0)"
+    else:
+        case_verdict = _passive(f.passive)
+        decided_by = "frequency sweep (KYP undecided; " + (
+            "a necessary test: G(jω) + G(jω)ᴴ ⪰ 0 on 400 frequencies and ω = ∞)"
+            if f.passive
+            else "counterexample: G(jω) + G(jω)ᴴ has a negative eigenvalue or a pole is unstable)"
+        )
+    return case_verdict, decided_by, other, other_txt
+
+
+def scenario_linearised(ctx: ReportContext) -> Section:
+    from manikin.analysis.lti import frequency_passive
+
+    sec = Section("linearised", "5. Linearised check: KYP LMI and frequency sweep")
+    ip = ctx.store.get("ip")
+    cases = _linearised_cases(ctx)
     rows = []
     merged: dict[str, Verdict] = {}
     for name, label, sys_, c in cases:
         k, k_rel = _kyp(sys_)
         f = frequency_passive(sys_, tol=1e-6)
-        if c is not None:
-            other = c.passive
-            other_txt = f"certificate λ_min = {_fmt(c.min_eig)}"
-        else:
-            other = {
-                "plain sum": True,
-                "extended projection": True,
-                "projected potential (eq. 7)": bool(ip.get("proj_passive", False)),
-            }[name]
-            other_txt = "time-domain verdict of scenario 4: " + (PASSIVE if other else NOT_PASSIVE)
-        # which check decides the case: the KYP LMI when it decided; else the certificate (exact
-        # for springs on a memoryless architecture, K ≻ 0); else the frequency sweep
-        if k.decided:
-            case_verdict, decided_by = k.status, "KYP LMI"
-        elif c is not None:
-            case_verdict = _passive(c.passive)
-            decided_by = "power certificate (KYP undecided; exact here: passive iff sym(M) ⪰ 0)"
-        else:
-            case_verdict = _passive(f.passive)
-            decided_by = "frequency sweep (KYP undecided; " + (
-                "a necessary test: G(jω) + G(jω)ᴴ ⪰ 0 on 400 frequencies and ω = ∞)"
-                if f.passive
-                else "counterexample: G(jω) + G(jω)ᴴ has a negative eigenvalue or a pole "
-                "is unstable)"
-            )
+        case_verdict, decided_by, other, other_txt = _linearised_decision(name, k, f, c, ip)
         decided = [f.passive, other] + ([k.passive] if k.decided else [])
         agree = bool(all(d == decided[0] for d in decided))
         kyp_cell = k.status if k.decided else f"undecided → {case_verdict} by {decided_by}"
@@ -2268,6 +2302,34 @@ SCENARIOS: list[tuple[str, Callable[[ReportContext], Section]]] = [
 ]
 
 
+#: What a scenario leaves in ``ctx.store`` for a later one (plain data: it may go to another
+#: process): scenario key → the store entries it exports.
+SCENARIO_EXPORTS: dict[str, tuple[str, ...]] = {
+    "certificate": ("certificate",),
+    "eq4": ("eq4",),
+    "internal_potential": ("ip",),
+}
+
+#: The scenarios whose exports a scenario reads; when they are chosen, it runs after them.
+SCENARIO_NEEDS: dict[str, tuple[str, ...]] = {
+    "linearised": ("certificate", "eq4", "internal_potential"),
+}
+
+
+def run_scenario(key: str, fn: Callable[[ReportContext], Section], ctx: ReportContext) -> Section:
+    """One scenario, timed; an optional one that raises is "not available" with the reason."""
+    t0 = time.perf_counter()
+    if key in OPTIONAL_SCENARIOS:
+        try:
+            sec = fn(ctx)
+        except Exception as exc:  # noqa: BLE001 - another helper's analysis module
+            sec = _failed_section(key, fn, exc)
+    else:
+        sec = fn(ctx)
+    sec.seconds = time.perf_counter() - t0
+    return sec
+
+
 # ================================================================================================
 # the run
 # ================================================================================================
@@ -2323,6 +2385,22 @@ def _check_out(out: Path, overwrite: bool) -> None:
         )
 
 
+def _effective_jobs(jobs: int, chosen: Sequence[tuple[str, Callable]]) -> int:
+    """``jobs`` capped at the number of scenarios; 1 when a scenario function cannot be pickled
+    (a local function: a worker process could not import it)."""
+    import pickle
+
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise InvalidInputError(f"jobs={jobs!r} must be an integer ≥ 1 (1: no worker processes).")
+    jobs = min(jobs, len(chosen))
+    if jobs > 1:
+        try:
+            pickle.dumps([fn for _, fn in chosen])
+        except (pickle.PicklingError, AttributeError, TypeError):
+            return 1
+    return jobs
+
+
 def run_report(
     out: str | Path | None,
     *,
@@ -2332,6 +2410,7 @@ def run_report(
     progress: bool = True,
     scenarios: Sequence[str] | None = None,
     n_configurations: int | None = None,
+    jobs: int = 1,
 ) -> ReportResult:
     """Run the scenarios and write ``out/report.html`` and ``out/verdicts.json``.
 
@@ -2342,6 +2421,9 @@ def run_report(
     two files are written atomically, both or neither: see :mod:`manikin._atomic`).
     ``progress``: a tqdm bar on stderr.  ``scenarios``: a subset of the keys of
     :data:`SCENARIOS`.  ``out=None`` writes nothing (the documents are still returned).
+    ``jobs``: worker processes (:mod:`manikin.report.jobs`; 1 = all in this process, the
+    default); the documents are the same for every value.  Scenario functions that cannot be
+    sent to a worker (not module-level) make the run serial.
     """
     from tqdm import tqdm
 
@@ -2357,6 +2439,7 @@ def run_report(
     if out_path is not None:
         _check_out(out_path, overwrite)
     chosen = [(k, f) for k, f in SCENARIOS if scenarios is None or k in scenarios]
+    jobs = _effective_jobs(jobs, chosen)
     n = int(n_configurations) if n_configurations else (100 if quick else 1000)
     if n < 1:
         raise InvalidInputError(f"n_configurations={n} must be ≥ 1.")
@@ -2372,20 +2455,23 @@ def run_report(
         except ImportError:  # pragma: no cover - threadpoolctl is a dependency
             pass
         bar = tqdm(
-            chosen, desc="manikin report", unit="scenario", disable=not progress, file=sys.stderr
+            total=len(chosen),
+            desc="manikin report",
+            unit="scenario",
+            disable=not progress,
+            file=sys.stderr,
         )
-        for key, fn in bar:
-            bar.set_postfix_str(key)
-            t0 = time.perf_counter()
-            if key in OPTIONAL_SCENARIOS:
-                try:
-                    sec = fn(ctx)
-                except Exception as exc:  # noqa: BLE001 - another helper's analysis module
-                    sec = _failed_section(key, fn, exc)
-            else:
-                sec = fn(ctx)
-            sec.seconds = time.perf_counter() - t0
-            sections.append(sec)
+        if jobs > 1:
+            from manikin.report.jobs import run_in_workers
+
+            sections = run_in_workers(
+                chosen, jobs, seed=ctx.seed, quick=ctx.quick, n_configurations=n, bar=bar
+            )
+        else:
+            for key, fn in chosen:
+                bar.set_postfix_str(key)
+                sections.append(run_scenario(key, fn, ctx))
+                bar.update(1)
         bar.close()
     doc = verdicts_document(
         sections, seed=seed, quick=quick, n_configurations=n, B_desc=B_desc, nv=model.nv
