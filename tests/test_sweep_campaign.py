@@ -1,7 +1,8 @@
 """The reliability campaign's CI subset (200 tasks of campaigns/reliability_ci.toml, synchronous
 scheduler): every guarantee holds or the task is listed with its seed; infeasible runs name
 their conflicting constraints; nothing is lost as a crash or a NaN; a rerun with the task's
-parameters reproduces the row (to 1e-9; bit-identity does not always hold)."""
+parameters reproduces the row bit for bit (tests/test_rerun_bits.py: the cause of the earlier
+last-digit differences)."""
 
 from __future__ import annotations
 
@@ -59,8 +60,7 @@ def test_campaign_subset_meets_every_bound(campaign):
         v = res.summary["violations"][0]
         r = next(x for x in rows if x["task_id"] == v["task_id"])
         again = sw.execute(r["index"], r["task_id"], r["experiment"], json.loads(r["params_json"]))
-        # equal to 1e-9 relative, not always bit-identical: docs/campaign.md, "Reruns"
-        assert math.isclose(again[f"f.{v['check']}"], v["value"], rel_tol=1e-9)
+        assert again[f"f.{v['check']}"] == v["value"]
     # the 0.1 s CI runs are faster than the campaign's and some exceed a bound (joint limits,
     # penetration, energy: docs/campaign.md); they are listed above, never dropped.  The
     # complementarity of the solved QPs holds everywhere:
@@ -76,27 +76,17 @@ def test_infeasible_tasks_name_their_constraints(campaign):
     assert listed == {r["task_id"] for r in campaign.rows if r["status"] == "infeasible"}
 
 
-def _close(a, b) -> bool:
-    if isinstance(a, float) and isinstance(b, float):
-        return math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-15)
-    if isinstance(a, dict) and isinstance(b, dict):
-        return a.keys() == b.keys() and all(_close(a[k], b[k]) for k in a)
-    return a == b
-
-
 def test_rerun_with_seed_reproduces_the_row(campaign):
-    """Rerun a few tasks from their parameters: same status, same figures to 1e-9 relative;
-    how many are bit-identical is counted (docs/campaign.md: not all are, in the last digit)."""
+    """Rerun a few tasks from their parameters (after the whole subset ran in this process):
+    the same status and the same figures, byte for byte."""
     rows = campaign.rows
-    pick = [rows[0], rows[7], rows[-1]] + [r for r in rows if r["status"] == "infeasible"][:1]
-    identical = 0
+    pick = [rows[0], rows[7], rows[68], rows[-1]]
+    pick += [r for r in rows if r["status"] == "infeasible"][:1]
     for r in pick:
         params = json.loads(r["params_json"])
         again = sw.execute(r["index"], r["task_id"], r["experiment"], params)
         assert again["status"] == r["status"]
-        assert _close(json.loads(again["figures_json"]), json.loads(r["figures_json"])), r
-        identical += again["figures_json"] == r["figures_json"]
-    print(f"{identical} of {len(pick)} reruns bit-identical")
+        assert again["figures_json"] == r["figures_json"], r["task_id"]
 
 
 def test_campaign_writes_table_summary_and_plots(campaign):

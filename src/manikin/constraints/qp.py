@@ -688,6 +688,18 @@ class VelocityQP:
         res = qp.results
         status = _dual_status(res.info.status)
         lam = np.maximum(np.asarray(res.x, dtype=float), 0.0)
+        if status == "optimal" and self.polish:
+            # proxsuite 0.8's answer to the same (W, c) varies in its last digits from one QP
+            # object to the next (it depends on the heap state, not only on the inputs), so a
+            # task rerun with its seed gave other bits.  Re-solve exactly on the active set it
+            # found (W_AA λ_A = −c_A, LAPACK): the same inputs now give the same λ.
+            A = lam > self.active_tol
+            if A.any():
+                exact = self._exact_on(W, c, A)
+            else:  # λ = 0 exactly when the free step already satisfies every row
+                exact = np.zeros(m) if c.min() >= -self.polish_threshold else None
+            if exact is not None:
+                lam = exact
         x = v_free + X @ lam  # v_f + B⁻¹Jᵀλ
         extras = {
             "pri_res": res.info.pri_res,
@@ -734,6 +746,12 @@ class VelocityQP:
         A = self._guess_mask(keys, m)
         if A is None:
             return None
+        return self._exact_on(W, c, A)
+
+    def _exact_on(self, W: np.ndarray, c: np.ndarray, A: np.ndarray) -> np.ndarray | None:
+        """λ with support A solving ``W_AA λ_A = −c_A`` (Cholesky), if it satisfies the LCP
+        ``λ ≥ 0, W λ + c ≥ 0`` to ``polish_threshold``; else None."""
+        m = c.shape[0]
         idx = np.flatnonzero(A)
         if idx.size == 0:
             return None  # the fast path of the caller covers the empty set
