@@ -74,7 +74,7 @@ def test_bad_specs_are_refused_with_a_message(doc_patch, words):
 def test_synchronous_sweep_records_errors_with_seed_and_resume_skips_done(tmp_path):
     out = tmp_path / "s"
     spec = _spec()
-    res = sw.run_sweep(spec, out, scheduler="synchronous", plots=False)
+    res = sw.run_sweep(spec, out, scheduler="synchronous", plots=False, batch=1)
     rows = res.rows
     assert len(rows) == 6 and len({r["task_id"] for r in rows}) == 6
     errors = [r for r in rows if r["status"] == "error"]
@@ -86,7 +86,7 @@ def test_synchronous_sweep_records_errors_with_seed_and_resume_skips_done(tmp_pa
     # the results table holds exactly the rows
     tab = sw.read_results(out)
     assert sorted(tab.column("task_id").to_pylist()) == sorted(r["task_id"] for r in rows)
-    # remove two parts: resume re-runs exactly those two
+    # one part per row with batch=1: remove two parts, resume re-runs exactly those two
     gone = sorted(os.listdir(out / "parts"))[:2]
     for g in gone:
         (out / "parts" / g).unlink()
@@ -192,7 +192,9 @@ def test_worker_killed_mid_task_every_task_exactly_once(tmp_path):
     # the killed process finished no task after the kill; survivors did the rest
     pids = {json.loads(r["figures_json"])["pid"] for r in res.rows}
     assert len(pids) >= 2
-    assert len(os.listdir(tmp_path / "k" / "parts")) == 16
+    # the rows are in Parquet parts (batches), the journal is gone
+    assert len(sw.read_rows(tmp_path / "k")) == 16
+    assert not (tmp_path / "k" / sw.JOURNAL).exists()
 
 
 def test_a_task_that_raises_on_a_dask_worker_is_recorded(tmp_path):
@@ -207,3 +209,47 @@ def test_parts_are_written_atomically(tmp_path):
     p = sw.write_part(tmp_path, row)
     assert p.name == "abc.parquet" and sw.read_rows(tmp_path)[0]["f.value"] == 0.5
     assert [f.name for f in (tmp_path / "parts").iterdir()] == ["abc.parquet"]  # no temp left
+
+
+def test_a_client_killed_mid_sweep_loses_no_row(tmp_path):
+    """Rows reach the journal as they arrive: a client that dies (no close, no batch written,
+    a torn last line) loses none; resume runs exactly the missing tasks, each row once."""
+    spec = _spec(grid={"fail": [False]}, random={"draws": 8, "seed": {"integers": [0, 10**6]}})
+    tasks = sw.expand(spec)
+    out = tmp_path / "c"
+    sw.prepare_out(out, spec, resume=False, overwrite=False)
+    store = sw.RowStore(out, batch=100)
+    first = [sw.execute(t.index, t.task_id, t.experiment, t.params) for t in tasks[:5]]
+    for r in first:
+        store.add(r)
+    store._f.write(b'{"task_id": "torn')  # killed mid-write; the store is never closed
+    store._f.flush()
+    assert not list((out / "parts").iterdir())  # nothing in Parquet yet
+    assert sw.finished_ids(out) == {t.task_id for t in tasks[:5]}
+    seen = []
+    res = sw.run_sweep(
+        spec,
+        out,
+        scheduler="synchronous",
+        resume=True,
+        plots=False,
+        on_row=lambda r: seen.append(r["task_id"]),
+    )
+    assert sorted(seen) == sorted(t.task_id for t in tasks[5:])
+    ids = [r["task_id"] for r in res.rows]
+    assert sorted(ids) == sorted(t.task_id for t in tasks) and len(set(ids)) == 8
+    again = {r["task_id"]: r["figures_json"] for r in res.rows}
+    assert all(again[r["task_id"]] == r["figures_json"] for r in first)
+    assert not (out / sw.JOURNAL).exists()
+    assert sw.read_results(out).num_rows == 8
+
+
+def test_rows_are_batched_into_few_parquet_parts(tmp_path):
+    spec = _spec(grid={"fail": [False]}, random={"draws": 10, "seed": {"integers": [0, 10**6]}})
+    res = sw.run_sweep(spec, tmp_path / "b", scheduler="synchronous", plots=False, batch=4)
+    parts = sorted(p.name for p in (tmp_path / "b" / "parts").iterdir())
+    assert len(parts) == 3 and all(p.startswith("batch-") or len(p) == 24 for p in parts)
+    assert len(sw.read_rows(tmp_path / "b")) == 10 == len(res.rows)
+    assert sw.finished_ids(tmp_path / "b") == {r["task_id"] for r in res.rows}
+    with pytest.raises(ManikinError, match="batch"):
+        sw.RowStore(tmp_path / "b", batch=0)

@@ -33,11 +33,13 @@ an address uses an existing Dask scheduler, ``"synchronous"`` runs the tasks in 
 name and builds its models and Pinocchio ``Data`` itself; an exception becomes a row with
 ``status="error"``, the error and its traceback (the row's parameters reproduce it).
 
-**Persistence**: the client writes every finished task's row as one Parquet part file
-``parts/<task_id>.parquet`` (temporary name + :func:`os.replace`: a part is whole or absent)
-the moment its result arrives, so a crash of the client loses nothing finished; ``resume``
-skips the tasks whose part exists.  A worker killed mid-task: Dask re-runs its tasks on
-another worker (each future yields one result, and the part is keyed by the task id, so each
+**Persistence** (:class:`RowStore`): the client appends every finished task's row to
+``journal.jsonl`` the moment its result arrives (a crash of the client loses nothing
+finished), and every :data:`BATCH_ROWS` rows or :data:`BATCH_SECONDS` s writes the pending rows
+as one Parquet part ``parts/batch-<task_id>-<n>.parquet`` (temporary name + fsync +
+:func:`os.replace`: a part is whole or absent), then empties the journal; ``resume`` skips the
+tasks found in the parts or the journal.  A worker killed mid-task: Dask re-runs its tasks on
+another worker (each future yields one result, and rows are keyed by the task id, so each
 task appears exactly once); a task that kills workers ``distributed.scheduler.allowed-failures``
 times over is recorded as an error (``KilledWorker``), not dropped.  At the end the parts are
 gathered into ``results.parquet``, ``summary.json`` (counts, figure distributions, check
@@ -81,8 +83,19 @@ EXPERIMENTS: dict[str, str] = {
     "sleep": "manikin.experiments.sweep:sleep_task",
 }
 #: Files a sweep writes in its folder (the only ones ``overwrite`` removes).
-OWN_FILES = ("sweep.json", "results.parquet", "summary.json", "figures.png", "failures.png")
+OWN_FILES = (
+    "sweep.json",
+    "results.parquet",
+    "summary.json",
+    "figures.png",
+    "failures.png",
+    "journal.jsonl",
+)
 PARTS = "parts"
+JOURNAL = "journal.jsonl"
+#: A Parquet part is written every BATCH_ROWS rows or BATCH_SECONDS s (see :class:`RowStore`).
+BATCH_ROWS = 64
+BATCH_SECONDS = 10.0
 DISTRIBUTIONS = ("uniform", "loguniform", "integers", "choice")
 #: Columns of every row besides the parameters (``p.<name>``) and figures (``f.<name>``).
 BASE_COLUMNS = (
@@ -347,7 +360,7 @@ def _worker_name() -> str:
 
 def execute(index: int, tid: str, experiment: str, params: dict[str, Any]) -> dict[str, Any]:
     """Run one task and return its row (never raises for the task's own errors)."""
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0, c0 = time.perf_counter(), time.thread_time()
     figures: dict[str, Any] = {}
     status, error, tb = "ok", "", ""
     try:
@@ -376,7 +389,9 @@ def execute(index: int, tid: str, experiment: str, params: dict[str, Any]) -> di
         time.perf_counter() - t0,
         _worker_name(),
     )
-    row["cpu_s"] = time.process_time() - c0  # this process's CPU time: robust to a loaded host
+    # the CPU time of the thread that ran the task (not the worker's event loop, heartbeats or a
+    # co-hosted scheduler): what the task itself cost, robust to a loaded host
+    row["cpu_s"] = time.thread_time() - c0
     return row
 
 
@@ -469,19 +484,116 @@ def write_part(out: Path, row: dict[str, Any]) -> Path:
     return path
 
 
+def write_batch(out: Path, rows: list[dict[str, Any]]) -> Path:
+    """Persist rows as one Parquet part (atomically): ``parts/<task_id>.parquet`` for one row,
+    ``parts/batch-<first task_id>-<n>.parquet`` for n > 1."""
+    if len(rows) == 1:
+        return write_part(out, rows[0])
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    path = out / PARTS / f"batch-{rows[0]['task_id']}-{len(rows)}.parquet"
+    sink = pa.BufferOutputStream()
+    pq.write_table(_row_table(rows), sink)
+    _atomic_write_bytes(path, sink.getvalue().to_pybytes())
+    return path
+
+
+class RowStore:
+    """Where the client persists rows, as each task completes.
+
+    :meth:`add` appends the row as one JSON line to ``journal.jsonl`` and hands it to the
+    operating system (a crash of the client loses no finished row: ``resume`` reads the
+    journal); every ``batch`` rows or ``seconds`` s the pending rows become one Parquet part
+    (written atomically and fsynced) and the journal is emptied.  One small append per task
+    instead of one Parquet file and one fsync per task: on a loaded 2-core machine the
+    per-task Parquet write and fsync, done by the process that also hosts the local cluster's
+    scheduler, delayed the next tasks (benchmarks/RESULTS.md).  A row in both a part and the
+    journal (a crash between the two) is read once.
+    """
+
+    def __init__(self, out: Path, batch: int = BATCH_ROWS, seconds: float = BATCH_SECONDS) -> None:
+        if not isinstance(batch, int) or isinstance(batch, bool) or batch < 1:
+            raise InvalidInputError(f"batch must be an integer ≥ 1, got {batch!r}.")
+        self.out = Path(out)
+        self.batch = batch
+        self.seconds = float(seconds)
+        self.pending: list[dict[str, Any]] = []
+        self._t = time.monotonic()
+        left = _journal_rows(self.out)  # rows of a client that died before their batch
+        if left:
+            write_batch(self.out, left)
+        self._f = open(self.out / JOURNAL, "ab")  # closed by close()
+        self._f.truncate(0)
+
+    def add(self, row: dict[str, Any]) -> None:
+        """Persist one row (journal line now; Parquet with its batch)."""
+        line = json.dumps(row, allow_nan=True, separators=(",", ":")) + "\n"
+        self._f.write(line.encode())
+        self._f.flush()
+        self.pending.append(row)
+        if len(self.pending) >= self.batch or time.monotonic() - self._t >= self.seconds:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the pending rows as one Parquet part, then empty the journal."""
+        if self.pending:
+            write_batch(self.out, self.pending)
+            self.pending = []
+        self._f.truncate(0)
+        self._t = time.monotonic()
+
+    def close(self) -> None:
+        """Flush and remove the (then empty) journal."""
+        if self._f.closed:
+            return
+        self.flush()
+        self._f.close()
+        (self.out / JOURNAL).unlink(missing_ok=True)
+
+
+def _journal_rows(out: Path) -> list[dict[str, Any]]:
+    """The rows of ``journal.jsonl`` (a torn last line, from a crash mid-write, is skipped)."""
+    p = Path(out) / JOURNAL
+    rows = []
+    if p.is_file():
+        for line in p.read_bytes().splitlines():
+            try:
+                r = json.loads(line)
+            except (json.JSONDecodeError, UnicodeDecodeError):
+                continue
+            if isinstance(r, dict) and isinstance(r.get("task_id"), str):
+                rows.append(r)
+    return rows
+
+
 def finished_ids(out: Path) -> set[str]:
-    """Ids of the tasks whose part file exists in ``out/parts``."""
+    """Ids of the tasks with a persisted row (in a part file or in the journal)."""
+    import pyarrow.parquet as pq
+
     d = Path(out) / PARTS
-    return {p.stem for p in d.glob("*.parquet")} if d.is_dir() else set()
+    ids: set[str] = set()
+    if d.is_dir():
+        for p in d.glob("*.parquet"):
+            if p.name.startswith("batch-"):
+                ids.update(pq.read_table(p, columns=["task_id"]).column(0).to_pylist())
+            else:
+                ids.add(p.stem)
+    ids.update(r["task_id"] for r in _journal_rows(out))
+    return ids
 
 
 def read_rows(out: Path) -> list[dict[str, Any]]:
-    """Every persisted row (one per part file), sorted by task index."""
+    """Every persisted row, once per task (part files, then the journal), by task index."""
     import pyarrow.parquet as pq
 
-    rows = []
-    for p in sorted((Path(out) / PARTS).glob("*.parquet")):
-        rows.extend(pq.read_table(p).to_pylist())
+    rows, seen = [], set()
+    d = Path(out) / PARTS
+    found = [r for p in sorted(d.glob("*.parquet")) for r in pq.read_table(p).to_pylist()]
+    for r in found + _journal_rows(out):
+        if r["task_id"] not in seen:
+            seen.add(r["task_id"])
+            rows.append(r)
     rows.sort(key=lambda r: r["index"])
     return rows
 
@@ -586,13 +698,15 @@ def run_sweep(
     progress: bool = False,
     plots: bool = True,
     on_row: Callable[[dict[str, Any]], None] | None = None,
+    batch: int = BATCH_ROWS,
 ) -> SweepResult:
     """Run (or finish, ``resume``) the spec's tasks into the folder ``out`` (module docstring).
 
     ``scheduler``: None → a :func:`local_cluster` of ``workers``; ``"synchronous"`` → in this
     process; else the address of a running Dask scheduler (``tcp://host:8786``).  ``client``:
     an existing :class:`distributed.Client` (overrides ``scheduler``).  ``on_row`` is called
-    with each persisted row (the worker-kill test uses it).
+    with each persisted row (the worker-kill test uses it).  ``batch``: rows per Parquet part
+    (:class:`RowStore`; every row is in the journal as soon as it arrives).
     """
     if not isinstance(spec, SweepSpec):
         spec = load_spec(spec)
@@ -607,9 +721,10 @@ def run_sweep(
     todo = [t for t in tasks if t.task_id not in done]
     t0 = time.perf_counter()
     bar = _progress(len(todo), progress, f"sweep {spec.name}")
+    store = RowStore(out, batch)
 
     def persist(row: dict[str, Any]) -> None:
-        write_part(out, row)
+        store.add(row)
         if bar is not None:
             bar.update(1)
         if on_row is not None:
@@ -622,6 +737,7 @@ def run_sweep(
         else:
             _run_dask(todo, persist, scheduler, workers, client)
     finally:
+        store.close()
         if bar is not None:
             bar.close()
     seconds = time.perf_counter() - t0
