@@ -253,3 +253,47 @@ def test_rows_are_batched_into_few_parquet_parts(tmp_path):
     assert sw.finished_ids(tmp_path / "b") == {r["task_id"] for r in res.rows}
     with pytest.raises(ManikinError, match="batch"):
         sw.RowStore(tmp_path / "b", batch=0)
+
+
+def test_chunks_on_dask_a_killed_chunk_is_rerun_task_by_task(tmp_path):
+    """chunk=2 on 2 workers, allowed-failures 0 (a task on a killed worker fails at once):
+    SIGKILL a busy worker after the first rows; its chunk fails with KilledWorker and is
+    re-run task by task on the survivor, so every task ends once and ok, none as an error."""
+    import dask
+    from distributed import Client
+
+    spec = sw.spec_from_dict(
+        {
+            "sweep": {"name": "chunk", "experiment": "sleep", "seed": 2},
+            "fixed": {"seconds": 0.3},
+            "random": {"draws": 12, "seed": {"integers": [0, 10**9]}},
+        }
+    )
+    killed: list[int] = []
+    seen: list[str] = []
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        cluster = sw.local_cluster(2)
+        client = Client(cluster)
+
+        def on_row(row):
+            seen.append(row["task_id"])
+            if not killed and len(seen) >= 2:
+                busy = [w for w, tasks in client.processing().items() if tasks]
+                if busy:
+                    pid = client.run(os.getpid, workers=[busy[0]])[busy[0]]
+                    killed.append(pid)
+                    os.kill(pid, signal.SIGKILL)
+
+        try:
+            res = sw.run_sweep(
+                spec, tmp_path / "c", client=client, plots=False, chunk=2, on_row=on_row
+            )
+        finally:
+            client.close()
+            cluster.close()
+    assert killed, "no worker was busy: the test did not kill anything"
+    ids = [r["task_id"] for r in res.rows]
+    assert sorted(ids) == sorted(t.task_id for t in sw.expand(spec)) and len(set(ids)) == 12
+    assert all(r["status"] == "ok" for r in res.rows), [r["error"] for r in res.rows]
+    with pytest.raises(ManikinError, match="chunk"):
+        sw.run_sweep(spec, tmp_path / "d", scheduler="synchronous", chunk=0)

@@ -534,6 +534,12 @@ def add_sweep(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="skip the tasks already finished")
     p.add_argument("--overwrite", action="store_true", help="replace a previous sweep in DIR")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.add_argument(
+        "--chunk",
+        type=int,
+        default=1,
+        help="tasks per Dask task (default 1; more saves a scheduler round trip per task)",
+    )
     p.set_defaults(func=_cmd_sweep)
 
 
@@ -551,6 +557,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         limit=args.limit,
         progress=not args.no_progress,
+        chunk=args.chunk,
     )
     s = res.summary
     print(

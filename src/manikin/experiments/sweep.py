@@ -341,9 +341,14 @@ def resolve(experiment: str) -> Callable[..., Mapping[str, Any]]:
     return getattr(importlib.import_module(mod), fn)
 
 
-def sleep_task(*, seconds: float = 0.1, seed: int = 0, fail: bool = False) -> dict[str, Any]:
-    """A test experiment: sleeps ``seconds``, returns a seeded number; ``fail`` raises."""
+def sleep_task(
+    *, seconds: float = 0.1, seed: int = 0, fail: bool = False, exit_process: bool = False
+) -> dict[str, Any]:
+    """A test experiment: sleeps ``seconds``, returns a seeded number; ``fail`` raises;
+    ``exit_process`` ends the process that runs it (tests of killed Dask workers only)."""
     time.sleep(float(seconds))
+    if exit_process:
+        os._exit(3)
     if fail:
         raise RuntimeError(f"sleep_task asked to fail (seed {seed})")
     return {"value": float(np.random.default_rng(seed).uniform()), "pid": os.getpid()}
@@ -393,6 +398,12 @@ def execute(index: int, tid: str, experiment: str, params: dict[str, Any]) -> di
     # co-hosted scheduler): what the task itself cost, robust to a loaded host
     row["cpu_s"] = time.thread_time() - c0
     return row
+
+
+def execute_chunk(items: list[tuple[int, str, str, dict[str, Any]]]) -> list[dict[str, Any]]:
+    """:func:`execute` for several ``(index, task_id, experiment, params)``, one after the
+    other (one Dask task for a chunk of sweep tasks)."""
+    return [execute(*it) for it in items]
 
 
 def _jsonable(v: Any) -> Any:
@@ -699,6 +710,7 @@ def run_sweep(
     plots: bool = True,
     on_row: Callable[[dict[str, Any]], None] | None = None,
     batch: int = BATCH_ROWS,
+    chunk: int = 1,
 ) -> SweepResult:
     """Run (or finish, ``resume``) the spec's tasks into the folder ``out`` (module docstring).
 
@@ -706,12 +718,17 @@ def run_sweep(
     process; else the address of a running Dask scheduler (``tcp://host:8786``).  ``client``:
     an existing :class:`distributed.Client` (overrides ``scheduler``).  ``on_row`` is called
     with each persisted row (the worker-kill test uses it).  ``batch``: rows per Parquet part
-    (:class:`RowStore`; every row is in the journal as soon as it arrives).
+    (:class:`RowStore`; every row is in the journal as soon as it arrives).  ``chunk``: tasks
+    per Dask task (:func:`execute_chunk`; > 1 saves a scheduler round trip per task, which on
+    a loaded machine costs tens of ms; the rows of a chunk arrive together; a chunk that fails
+    as a whole, e.g. its worker was killed too often, is re-run task by task).
     """
     if not isinstance(spec, SweepSpec):
         spec = load_spec(spec)
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
         raise InvalidInputError(f"workers must be an integer ≥ 1, got {workers!r}.")
+    if not isinstance(chunk, int) or isinstance(chunk, bool) or chunk < 1:
+        raise InvalidInputError(f"chunk must be an integer ≥ 1, got {chunk!r}.")
     if limit is not None and (not isinstance(limit, int) or limit < 1):
         raise InvalidInputError(f"limit must be an integer ≥ 1, got {limit!r}.")
     out = Path(out)
@@ -735,7 +752,7 @@ def run_sweep(
             for t in todo:
                 persist(execute(t.index, t.task_id, t.experiment, t.params))
         else:
-            _run_dask(todo, persist, scheduler, workers, client)
+            _run_dask(todo, persist, scheduler, workers, client, chunk)
     finally:
         store.close()
         if bar is not None:
@@ -749,7 +766,9 @@ def run_sweep(
     return SweepResult(out, len(tasks), len(tasks) - len(todo), len(todo), seconds, summary, rows)
 
 
-def _run_dask(todo: list[Task], persist, scheduler: str | None, workers: int, client) -> None:
+def _run_dask(
+    todo: list[Task], persist, scheduler: str | None, workers: int, client, chunk: int = 1
+) -> None:
     try:
         from distributed import Client, as_completed
     except ImportError as exc:  # pragma: no cover
@@ -771,38 +790,59 @@ def _run_dask(todo: list[Task], persist, scheduler: str | None, workers: int, cl
                         f"cannot reach a Dask scheduler at {scheduler!r} ({exc}); start one "
                         "(`dask scheduler`) or drop --scheduler for a local cluster."
                     ) from exc
-        by_key = {}
+        by_key: dict[str, list[Task]] = {}
         futures = []
-        for t in todo:
-            f = client.submit(
-                execute,
-                t.index,
-                t.task_id,
-                t.experiment,
-                t.params,
-                key=f"task-{t.task_id}",
-                pure=False,
-            )
-            by_key[f.key] = t
-            futures.append(f)
-        for fut in as_completed(futures):
-            t = by_key[fut.key]
-            try:
-                row = fut.result()
-            except Exception as exc:  # e.g. KilledWorker: recorded, never dropped
-                row = make_row(
+
+        def submit(group: list[Task]):
+            if len(group) == 1:
+                t = group[0]
+                f = client.submit(
+                    execute,
                     t.index,
                     t.task_id,
                     t.experiment,
                     t.params,
-                    {},
-                    "error",
-                    f"{type(exc).__name__}: {exc}",
-                    traceback.format_exc(),
-                    math.nan,
-                    "",
+                    key=f"task-{t.task_id}",
+                    pure=False,
                 )
-            persist(row)
+            else:
+                items = [(t.index, t.task_id, t.experiment, t.params) for t in group]
+                key = f"tasks-{group[0].task_id}-{len(group)}"
+                f = client.submit(execute_chunk, items, key=key, pure=False)
+            by_key[f.key] = group
+            return f
+
+        for i in range(0, len(todo), chunk):
+            futures.append(submit(todo[i : i + chunk]))
+        pending = as_completed(futures)
+        for fut in pending:
+            group = by_key.pop(fut.key)
+            try:
+                out = fut.result()
+                rows = out if isinstance(out, list) else [out]
+            except Exception as exc:  # e.g. KilledWorker: recorded, never dropped
+                if len(group) > 1:  # a chunk: its tasks again one by one, to find the culprit
+                    for t in group:
+                        pending.add(submit([t]))
+                    fut.release()
+                    continue
+                t = group[0]
+                rows = [
+                    make_row(
+                        t.index,
+                        t.task_id,
+                        t.experiment,
+                        t.params,
+                        {},
+                        "error",
+                        f"{type(exc).__name__}: {exc}",
+                        traceback.format_exc(),
+                        math.nan,
+                        "",
+                    )
+                ]
+            for row in rows:
+                persist(row)
             fut.release()
     finally:
         if own_client is not None:
