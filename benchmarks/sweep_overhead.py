@@ -5,7 +5,8 @@ The same tasks run, interleaved round by round (the order of the four modes rota
 * ``loop``  — a bare Python loop of :func:`manikin.experiments.sweep.execute` (no persistence);
 * ``sync``  — ``run_sweep(scheduler="synchronous")``: the loop plus one Parquet part per task;
 * ``dask1`` — ``run_sweep`` on a warm :func:`~manikin.experiments.sweep.local_cluster` of 1 worker;
-* ``dask2`` — the same on 2 workers.
+* ``dask2`` — the same on 2 workers;
+* ``dask1c`` — 1 worker with ``chunk=4`` (4 tasks per Dask task: fewer scheduler round trips).
 
 Per mode and round it records the wall time of the task phase (first submit → last part
 persisted: ``SweepResult.seconds``, without the sweep's fixed start / summary cost), and from
@@ -98,18 +99,20 @@ def main() -> None:
     _loop(warm)
     for c in clients.values():
         _sweep(warm, client=c)
-    modes = ("loop", "sync", "dask1", "dask2")
+    modes = ("loop", "sync", "dask1", "dask2", "dask1c")
     rec: dict[str, list[dict]] = {m: [] for m in modes}
     la0 = os.getloadavg()
     for r in range(a.rounds):
         spec = _spec(a.kind, a.tasks, r, a.duration)
-        order = modes[r % 4 :] + modes[: r % 4]
+        order = modes[r % 5 :] + modes[: r % 5]
         for mode in order:
             client_cpu = float("nan")
             if mode == "loop":
                 T, rows = _loop(spec)
             elif mode == "sync":
                 T, rows, client_cpu = _sweep(spec, scheduler="synchronous")
+            elif mode == "dask1c":
+                T, rows, client_cpu = _sweep(spec, client=clients[1], chunk=4)
             else:
                 T, rows, client_cpu = _sweep(spec, client=clients[int(mode[-1])])
             assert all(x["status"] == "ok" for x in rows), [x["error"] for x in rows]
@@ -131,7 +134,7 @@ def main() -> None:
     def med(f) -> float:
         return statistics.median(f(i) for i in range(a.rounds))
 
-    L, S, D1, D2 = (rec[m] for m in modes)
+    L, S, D1, D2, D1C = (rec[m] for m in modes)
     out = {
         "kind": a.kind,
         "tasks_per_sweep": L[0]["n"],
@@ -145,6 +148,8 @@ def main() -> None:
         "ratio_sync_over_loop": med(lambda i: S[i]["T"] / L[i]["T"]),
         "ratio_dask1_over_loop": med(lambda i: D1[i]["T"] / L[i]["T"]),
         "engine_share_dask1": med(lambda i: 1.0 - D1[i]["wall"] / D1[i]["T"]),
+        "ratio_dask1_chunk4_over_loop": med(lambda i: D1C[i]["T"] / L[i]["T"]),
+        "engine_share_dask1_chunk4": med(lambda i: 1.0 - D1C[i]["wall"] / D1C[i]["T"]),
         "task_wall_worker_over_loop": med(lambda i: D1[i]["wall"] / L[i]["wall"]),
         "task_cpu_worker_over_loop": med(lambda i: D1[i]["cpu"] / L[i]["cpu"]),
         "speedup_dask2_over_loop": med(lambda i: L[i]["T"] / D2[i]["T"]),
@@ -172,7 +177,9 @@ def main() -> None:
         f"{out['engine_share_dask1']:.3f}, task wall worker/loop "
         f"{out['task_wall_worker_over_loop']:.3f}, task CPU worker/loop "
         f"{out['task_cpu_worker_over_loop']:.3f}, speed-up 2 workers/loop "
-        f"{out['speedup_dask2_over_loop']:.2f}"
+        f"{out['speedup_dask2_over_loop']:.2f}; chunk=4: dask1/loop "
+        f"{out['ratio_dask1_chunk4_over_loop']:.3f}, engine share "
+        f"{out['engine_share_dask1_chunk4']:.3f}"
     )
     print(
         f"  client CPU per task: dask1 {1000 * out['client_cpu_s_per_task_dask1']:.1f} ms, "
