@@ -40,9 +40,11 @@ bench: $(STAMP)
 
 # The reliability campaign (docs/campaign.md): 10 008 seeded tasks on a local Dask cluster of
 # WORKERS processes into out/campaign; interrupted, `make campaign RESUME=1` finishes it.
+# CHUNK tasks per Dask task: one scheduler round trip per 4 tasks (benchmarks/RESULTS.md).
 WORKERS ?= 2
+CHUNK ?= 4
 campaign: $(STAMP)
-	$(BIN)/manikin sweep reliability --out out/campaign --workers $(WORKERS) \
+	$(BIN)/manikin sweep reliability --out out/campaign --workers $(WORKERS) --chunk $(CHUNK) \
 	  $(if $(RESUME),--resume,--overwrite)
 
 # Its CI subset (200 tasks, 0.1 s each, synchronous scheduler): what tests/test_sweep_campaign.py
