@@ -9,8 +9,10 @@ W_AA), so the same inputs give the same bits.  Both tests failed before that cha
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
+import pytest
 
 from manikin.constraints.qp import VelocityQP
 from manikin.experiments import sweep as sw
@@ -57,3 +59,33 @@ def test_task_rerun_after_other_tasks_gives_identical_bytes():
         figures(t)
     again = [figures(key) for _ in range(3)]
     assert all(a == first for a in again), [json.loads(a) for a in again if a != first][:1]
+
+
+_ORDER_SCRIPT = """
+import json, sys
+from manikin.experiments import sweep as sw
+tasks = sw.expand(sw.load_spec("reliability"), 69)
+for i in map(int, sys.argv[1:]):
+    t = tasks[i]
+    row = sw.execute(t.index, t.task_id, t.experiment, t.params)
+print(row["figures_json"])
+"""
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="known, cause not found (docs/campaign.md, 'Reruns'): campaign task 68 (trap, "
+    "manikin_m95, plain; no proxsuite QP in it) gives other last digits in a fresh process "
+    "after task 0 (table, manikin_f05) than after no task or after others",
+)
+def test_campaign_task_does_not_depend_on_the_first_task_of_its_process():
+    import subprocess
+    import sys
+
+    def run(*idx):
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+        cmd = [sys.executable, "-c", _ORDER_SCRIPT, *map(str, idx)]
+        out = subprocess.run(cmd, capture_output=True, text=True, env=env, check=True)
+        return out.stdout.strip().splitlines()[-1]
+
+    assert run(68) == run(0, 68)
