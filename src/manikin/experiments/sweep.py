@@ -33,11 +33,13 @@ an address uses an existing Dask scheduler, ``"synchronous"`` runs the tasks in 
 name and builds its models and Pinocchio ``Data`` itself; an exception becomes a row with
 ``status="error"``, the error and its traceback (the row's parameters reproduce it).
 
-**Persistence**: the client writes every finished task's row as one Parquet part file
-``parts/<task_id>.parquet`` (temporary name + :func:`os.replace`: a part is whole or absent)
-the moment its result arrives, so a crash of the client loses nothing finished; ``resume``
-skips the tasks whose part exists.  A worker killed mid-task: Dask re-runs its tasks on
-another worker (each future yields one result, and the part is keyed by the task id, so each
+**Persistence** (:class:`RowStore`): the client appends every finished task's row to
+``journal.jsonl`` the moment its result arrives (a crash of the client loses nothing
+finished), and every :data:`BATCH_ROWS` rows or :data:`BATCH_SECONDS` s writes the pending rows
+as one Parquet part ``parts/batch-<task_id>-<n>.parquet`` (temporary name + fsync +
+:func:`os.replace`: a part is whole or absent), then empties the journal; ``resume`` skips the
+tasks found in the parts or the journal.  A worker killed mid-task: Dask re-runs its tasks on
+another worker (each future yields one result, and rows are keyed by the task id, so each
 task appears exactly once); a task that kills workers ``distributed.scheduler.allowed-failures``
 times over is recorded as an error (``KilledWorker``), not dropped.  At the end the parts are
 gathered into ``results.parquet``, ``summary.json`` (counts, figure distributions, check
@@ -81,8 +83,19 @@ EXPERIMENTS: dict[str, str] = {
     "sleep": "manikin.experiments.sweep:sleep_task",
 }
 #: Files a sweep writes in its folder (the only ones ``overwrite`` removes).
-OWN_FILES = ("sweep.json", "results.parquet", "summary.json", "figures.png", "failures.png")
+OWN_FILES = (
+    "sweep.json",
+    "results.parquet",
+    "summary.json",
+    "figures.png",
+    "failures.png",
+    "journal.jsonl",
+)
 PARTS = "parts"
+JOURNAL = "journal.jsonl"
+#: A Parquet part is written every BATCH_ROWS rows or BATCH_SECONDS s (see :class:`RowStore`).
+BATCH_ROWS = 64
+BATCH_SECONDS = 10.0
 DISTRIBUTIONS = ("uniform", "loguniform", "integers", "choice")
 #: Columns of every row besides the parameters (``p.<name>``) and figures (``f.<name>``).
 BASE_COLUMNS = (
@@ -328,9 +341,14 @@ def resolve(experiment: str) -> Callable[..., Mapping[str, Any]]:
     return getattr(importlib.import_module(mod), fn)
 
 
-def sleep_task(*, seconds: float = 0.1, seed: int = 0, fail: bool = False) -> dict[str, Any]:
-    """A test experiment: sleeps ``seconds``, returns a seeded number; ``fail`` raises."""
+def sleep_task(
+    *, seconds: float = 0.1, seed: int = 0, fail: bool = False, exit_process: bool = False
+) -> dict[str, Any]:
+    """A test experiment: sleeps ``seconds``, returns a seeded number; ``fail`` raises;
+    ``exit_process`` ends the process that runs it (tests of killed Dask workers only)."""
     time.sleep(float(seconds))
+    if exit_process:
+        os._exit(3)
     if fail:
         raise RuntimeError(f"sleep_task asked to fail (seed {seed})")
     return {"value": float(np.random.default_rng(seed).uniform()), "pid": os.getpid()}
@@ -347,7 +365,7 @@ def _worker_name() -> str:
 
 def execute(index: int, tid: str, experiment: str, params: dict[str, Any]) -> dict[str, Any]:
     """Run one task and return its row (never raises for the task's own errors)."""
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0, c0 = time.perf_counter(), time.thread_time()
     figures: dict[str, Any] = {}
     status, error, tb = "ok", "", ""
     try:
@@ -376,8 +394,16 @@ def execute(index: int, tid: str, experiment: str, params: dict[str, Any]) -> di
         time.perf_counter() - t0,
         _worker_name(),
     )
-    row["cpu_s"] = time.process_time() - c0  # this process's CPU time: robust to a loaded host
+    # the CPU time of the thread that ran the task (not the worker's event loop, heartbeats or a
+    # co-hosted scheduler): what the task itself cost, robust to a loaded host
+    row["cpu_s"] = time.thread_time() - c0
     return row
+
+
+def execute_chunk(items: list[tuple[int, str, str, dict[str, Any]]]) -> list[dict[str, Any]]:
+    """:func:`execute` for several ``(index, task_id, experiment, params)``, one after the
+    other (one Dask task for a chunk of sweep tasks)."""
+    return [execute(*it) for it in items]
 
 
 def _jsonable(v: Any) -> Any:
@@ -469,19 +495,116 @@ def write_part(out: Path, row: dict[str, Any]) -> Path:
     return path
 
 
+def write_batch(out: Path, rows: list[dict[str, Any]]) -> Path:
+    """Persist rows as one Parquet part (atomically): ``parts/<task_id>.parquet`` for one row,
+    ``parts/batch-<first task_id>-<n>.parquet`` for n > 1."""
+    if len(rows) == 1:
+        return write_part(out, rows[0])
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    path = out / PARTS / f"batch-{rows[0]['task_id']}-{len(rows)}.parquet"
+    sink = pa.BufferOutputStream()
+    pq.write_table(_row_table(rows), sink)
+    _atomic_write_bytes(path, sink.getvalue().to_pybytes())
+    return path
+
+
+class RowStore:
+    """Where the client persists rows, as each task completes.
+
+    :meth:`add` appends the row as one JSON line to ``journal.jsonl`` and hands it to the
+    operating system (a crash of the client loses no finished row: ``resume`` reads the
+    journal); every ``batch`` rows or ``seconds`` s the pending rows become one Parquet part
+    (written atomically and fsynced) and the journal is emptied.  One small append per task
+    instead of one Parquet file and one fsync per task: on a loaded 2-core machine the
+    per-task Parquet write and fsync, done by the process that also hosts the local cluster's
+    scheduler, delayed the next tasks (benchmarks/RESULTS.md).  A row in both a part and the
+    journal (a crash between the two) is read once.
+    """
+
+    def __init__(self, out: Path, batch: int = BATCH_ROWS, seconds: float = BATCH_SECONDS) -> None:
+        if not isinstance(batch, int) or isinstance(batch, bool) or batch < 1:
+            raise InvalidInputError(f"batch must be an integer ≥ 1, got {batch!r}.")
+        self.out = Path(out)
+        self.batch = batch
+        self.seconds = float(seconds)
+        self.pending: list[dict[str, Any]] = []
+        self._t = time.monotonic()
+        left = _journal_rows(self.out)  # rows of a client that died before their batch
+        if left:
+            write_batch(self.out, left)
+        self._f = open(self.out / JOURNAL, "ab")  # closed by close()
+        self._f.truncate(0)
+
+    def add(self, row: dict[str, Any]) -> None:
+        """Persist one row (journal line now; Parquet with its batch)."""
+        line = json.dumps(row, allow_nan=True, separators=(",", ":")) + "\n"
+        self._f.write(line.encode())
+        self._f.flush()
+        self.pending.append(row)
+        if len(self.pending) >= self.batch or time.monotonic() - self._t >= self.seconds:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the pending rows as one Parquet part, then empty the journal."""
+        if self.pending:
+            write_batch(self.out, self.pending)
+            self.pending = []
+        self._f.truncate(0)
+        self._t = time.monotonic()
+
+    def close(self) -> None:
+        """Flush and remove the (then empty) journal."""
+        if self._f.closed:
+            return
+        self.flush()
+        self._f.close()
+        (self.out / JOURNAL).unlink(missing_ok=True)
+
+
+def _journal_rows(out: Path) -> list[dict[str, Any]]:
+    """The rows of ``journal.jsonl`` (a torn last line, from a crash mid-write, is skipped)."""
+    p = Path(out) / JOURNAL
+    rows = []
+    if p.is_file():
+        for line in p.read_bytes().splitlines():
+            try:
+                r = json.loads(line)
+            except (json.JSONDecodeError, UnicodeDecodeError):
+                continue
+            if isinstance(r, dict) and isinstance(r.get("task_id"), str):
+                rows.append(r)
+    return rows
+
+
 def finished_ids(out: Path) -> set[str]:
-    """Ids of the tasks whose part file exists in ``out/parts``."""
+    """Ids of the tasks with a persisted row (in a part file or in the journal)."""
+    import pyarrow.parquet as pq
+
     d = Path(out) / PARTS
-    return {p.stem for p in d.glob("*.parquet")} if d.is_dir() else set()
+    ids: set[str] = set()
+    if d.is_dir():
+        for p in d.glob("*.parquet"):
+            if p.name.startswith("batch-"):
+                ids.update(pq.read_table(p, columns=["task_id"]).column(0).to_pylist())
+            else:
+                ids.add(p.stem)
+    ids.update(r["task_id"] for r in _journal_rows(out))
+    return ids
 
 
 def read_rows(out: Path) -> list[dict[str, Any]]:
-    """Every persisted row (one per part file), sorted by task index."""
+    """Every persisted row, once per task (part files, then the journal), by task index."""
     import pyarrow.parquet as pq
 
-    rows = []
-    for p in sorted((Path(out) / PARTS).glob("*.parquet")):
-        rows.extend(pq.read_table(p).to_pylist())
+    rows, seen = [], set()
+    d = Path(out) / PARTS
+    found = [r for p in sorted(d.glob("*.parquet")) for r in pq.read_table(p).to_pylist()]
+    for r in found + _journal_rows(out):
+        if r["task_id"] not in seen:
+            seen.add(r["task_id"])
+            rows.append(r)
     rows.sort(key=lambda r: r["index"])
     return rows
 
@@ -586,18 +709,26 @@ def run_sweep(
     progress: bool = False,
     plots: bool = True,
     on_row: Callable[[dict[str, Any]], None] | None = None,
+    batch: int = BATCH_ROWS,
+    chunk: int = 1,
 ) -> SweepResult:
     """Run (or finish, ``resume``) the spec's tasks into the folder ``out`` (module docstring).
 
     ``scheduler``: None → a :func:`local_cluster` of ``workers``; ``"synchronous"`` → in this
     process; else the address of a running Dask scheduler (``tcp://host:8786``).  ``client``:
     an existing :class:`distributed.Client` (overrides ``scheduler``).  ``on_row`` is called
-    with each persisted row (the worker-kill test uses it).
+    with each persisted row (the worker-kill test uses it).  ``batch``: rows per Parquet part
+    (:class:`RowStore`; every row is in the journal as soon as it arrives).  ``chunk``: tasks
+    per Dask task (:func:`execute_chunk`; > 1 saves a scheduler round trip per task, which on
+    a loaded machine costs tens of ms; the rows of a chunk arrive together; a chunk that fails
+    as a whole, e.g. its worker was killed too often, is re-run task by task).
     """
     if not isinstance(spec, SweepSpec):
         spec = load_spec(spec)
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
         raise InvalidInputError(f"workers must be an integer ≥ 1, got {workers!r}.")
+    if not isinstance(chunk, int) or isinstance(chunk, bool) or chunk < 1:
+        raise InvalidInputError(f"chunk must be an integer ≥ 1, got {chunk!r}.")
     if limit is not None and (not isinstance(limit, int) or limit < 1):
         raise InvalidInputError(f"limit must be an integer ≥ 1, got {limit!r}.")
     out = Path(out)
@@ -607,9 +738,10 @@ def run_sweep(
     todo = [t for t in tasks if t.task_id not in done]
     t0 = time.perf_counter()
     bar = _progress(len(todo), progress, f"sweep {spec.name}")
+    store = RowStore(out, batch)
 
     def persist(row: dict[str, Any]) -> None:
-        write_part(out, row)
+        store.add(row)
         if bar is not None:
             bar.update(1)
         if on_row is not None:
@@ -620,8 +752,9 @@ def run_sweep(
             for t in todo:
                 persist(execute(t.index, t.task_id, t.experiment, t.params))
         else:
-            _run_dask(todo, persist, scheduler, workers, client)
+            _run_dask(todo, persist, scheduler, workers, client, chunk)
     finally:
+        store.close()
         if bar is not None:
             bar.close()
     seconds = time.perf_counter() - t0
@@ -633,7 +766,9 @@ def run_sweep(
     return SweepResult(out, len(tasks), len(tasks) - len(todo), len(todo), seconds, summary, rows)
 
 
-def _run_dask(todo: list[Task], persist, scheduler: str | None, workers: int, client) -> None:
+def _run_dask(
+    todo: list[Task], persist, scheduler: str | None, workers: int, client, chunk: int = 1
+) -> None:
     try:
         from distributed import Client, as_completed
     except ImportError as exc:  # pragma: no cover
@@ -655,38 +790,59 @@ def _run_dask(todo: list[Task], persist, scheduler: str | None, workers: int, cl
                         f"cannot reach a Dask scheduler at {scheduler!r} ({exc}); start one "
                         "(`dask scheduler`) or drop --scheduler for a local cluster."
                     ) from exc
-        by_key = {}
+        by_key: dict[str, list[Task]] = {}
         futures = []
-        for t in todo:
-            f = client.submit(
-                execute,
-                t.index,
-                t.task_id,
-                t.experiment,
-                t.params,
-                key=f"task-{t.task_id}",
-                pure=False,
-            )
-            by_key[f.key] = t
-            futures.append(f)
-        for fut in as_completed(futures):
-            t = by_key[fut.key]
-            try:
-                row = fut.result()
-            except Exception as exc:  # e.g. KilledWorker: recorded, never dropped
-                row = make_row(
+
+        def submit(group: list[Task]):
+            if len(group) == 1:
+                t = group[0]
+                f = client.submit(
+                    execute,
                     t.index,
                     t.task_id,
                     t.experiment,
                     t.params,
-                    {},
-                    "error",
-                    f"{type(exc).__name__}: {exc}",
-                    traceback.format_exc(),
-                    math.nan,
-                    "",
+                    key=f"task-{t.task_id}",
+                    pure=False,
                 )
-            persist(row)
+            else:
+                items = [(t.index, t.task_id, t.experiment, t.params) for t in group]
+                key = f"tasks-{group[0].task_id}-{len(group)}"
+                f = client.submit(execute_chunk, items, key=key, pure=False)
+            by_key[f.key] = group
+            return f
+
+        for i in range(0, len(todo), chunk):
+            futures.append(submit(todo[i : i + chunk]))
+        pending = as_completed(futures)
+        for fut in pending:
+            group = by_key.pop(fut.key)
+            try:
+                out = fut.result()
+                rows = out if isinstance(out, list) else [out]
+            except Exception as exc:  # e.g. KilledWorker: recorded, never dropped
+                if len(group) > 1:  # a chunk: its tasks again one by one, to find the culprit
+                    for t in group:
+                        pending.add(submit([t]))
+                    fut.release()
+                    continue
+                t = group[0]
+                rows = [
+                    make_row(
+                        t.index,
+                        t.task_id,
+                        t.experiment,
+                        t.params,
+                        {},
+                        "error",
+                        f"{type(exc).__name__}: {exc}",
+                        traceback.format_exc(),
+                        math.nan,
+                        "",
+                    )
+                ]
+            for row in rows:
+                persist(row)
             fut.release()
     finally:
         if own_client is not None:
