@@ -61,6 +61,32 @@ def _dask(spec: sw.SweepSpec, client) -> float:
         return time.perf_counter() - t0
 
 
+def _summary(res: dict, slope: dict, startup: float, kinds: list[str]) -> dict:
+    """Medians per kind: per-task seconds and tasks/s (loop, 1 and 2 workers), Dask/loop."""
+    out: dict = {"cluster_startup_s_both": startup}
+    if "sleep" in kinds:
+        out["sleep_marginal_s_per_task"] = {w: statistics.median(v) for w, v in slope.items()}
+    for kind, row in res.items():
+        loop = statistics.median(row["loop_s"])
+        d1 = statistics.median(row["dask1_s"])
+        d2 = statistics.median(row["dask2_s"])
+        ratio1 = statistics.median(
+            x / y for x, y in zip(row["dask1_s"], row["loop_s"], strict=True)
+        )
+        out[kind] = {
+            "tasks_per_sweep": row["n"][0],
+            "per_task_s_loop": loop,
+            "per_task_s_dask_1_worker": d1,
+            "per_task_s_dask_2_workers": d2,
+            "tasks_per_s_loop": 1 / loop,
+            "tasks_per_s_1_worker": 1 / d1,
+            "tasks_per_s_2_workers": 1 / d2,
+            "median_ratio_dask1_over_loop": ratio1,
+            "overhead_per_task_s_dask1": d1 - loop,
+        }
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rounds", type=int, default=3)
@@ -104,27 +130,7 @@ def main() -> None:
         c.close()
     for c in clusters.values():
         c.close()
-    out: dict = {"cluster_startup_s_both": startup}
-    if "sleep" in kinds:
-        out["sleep_marginal_s_per_task"] = {w: statistics.median(v) for w, v in slope.items()}
-    for kind, row in res.items():
-        loop = statistics.median(row["loop_s"])
-        d1 = statistics.median(row["dask1_s"])
-        d2 = statistics.median(row["dask2_s"])
-        ratio1 = statistics.median(
-            x / y for x, y in zip(row["dask1_s"], row["loop_s"], strict=True)
-        )
-        out[kind] = {
-            "tasks_per_sweep": row["n"][0],
-            "per_task_s_loop": loop,
-            "per_task_s_dask_1_worker": d1,
-            "per_task_s_dask_2_workers": d2,
-            "tasks_per_s_loop": 1 / loop,
-            "tasks_per_s_1_worker": 1 / d1,
-            "tasks_per_s_2_workers": 1 / d2,
-            "median_ratio_dask1_over_loop": ratio1,
-            "overhead_per_task_s_dask1": d1 - loop,
-        }
+    out = _summary(res, slope, startup, kinds)
     if a.json:
         print(json.dumps(out, indent=2))
         return

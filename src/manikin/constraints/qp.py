@@ -596,7 +596,6 @@ class VelocityQP:
         ``min ½ λᵀWλ + λᵀ(J v_f − b) s.t. λ ≥ 0`` (m variables instead of nv variables and
         m general rows).  One persistent proxsuite object is kept per row count m.
         """
-        from proxsuite import proxqp
 
         m = J.shape[0]
         kind = factor[0] if factor is not None else None
@@ -654,6 +653,32 @@ class VelocityQP:
                     x = v_free + X @ lam
                     self._remember_active(lam, keys, m)
                     return "optimal", x, lam, 0, {"active_set_guess": True}
+        qp, fresh = self._dual_qp(m, W, c)
+        qp.solve()  # always solve right after init (proxsuite 0.8 segfault otherwise)
+        res = qp.results
+        status = _dual_status(res.info.status)
+        lam = np.maximum(np.asarray(res.x, dtype=float), 0.0)
+        if status == "optimal" and self.polish:
+            lam = self._polish_dual(W, c, lam, m)
+        x = v_free + X @ lam  # v_f + B⁻¹Jᵀλ
+        extras = {
+            "pri_res": res.info.pri_res,
+            "dua_res": res.info.dua_res,
+            "rebuilt": fresh,
+            "backend_status": "dual " + str(res.info.status).rsplit(".", 1)[-1],
+        }
+        if status != "optimal":
+            self._dual_qps.pop(m, None)
+            self._last_active = None
+        else:
+            self._remember_active(lam, keys, m)
+        return status, x, lam, int(res.info.iter), extras
+
+    def _dual_qp(self, m: int, W: np.ndarray, c: np.ndarray):
+        """The persistent proxsuite box QP for m rows, built (fresh=True) or updated with
+        (W, c) and the bounds 0 ≤ λ < ∞; returns (qp, fresh)."""
+        from proxsuite import proxqp
+
         lo, hi = np.zeros(m), np.full(m, np.inf)
         qp = self._dual_qps.get(m)
         if qp is None:
@@ -684,35 +709,23 @@ class VelocityQP:
         else:
             qp.update(W, c, None, None, None, None, None, lo, hi)
             fresh = False
-        qp.solve()  # always solve right after init (proxsuite 0.8 segfault otherwise)
-        res = qp.results
-        status = _dual_status(res.info.status)
-        lam = np.maximum(np.asarray(res.x, dtype=float), 0.0)
-        if status == "optimal" and self.polish:
-            # proxsuite 0.8's answer to the same (W, c) varies in its last digits from one QP
-            # object to the next (it depends on the heap state, not only on the inputs), so a
-            # task rerun with its seed gave other bits.  Re-solve exactly on the active set it
-            # found (W_AA λ_A = −c_A, LAPACK): the same inputs now give the same λ.
-            A = lam > self.active_tol
-            if A.any():
-                exact = self._exact_on(W, c, A)
-            else:  # λ = 0 exactly when the free step already satisfies every row
-                exact = np.zeros(m) if c.min() >= -self.polish_threshold else None
-            if exact is not None:
-                lam = exact
-        x = v_free + X @ lam  # v_f + B⁻¹Jᵀλ
-        extras = {
-            "pri_res": res.info.pri_res,
-            "dua_res": res.info.dua_res,
-            "rebuilt": fresh,
-            "backend_status": "dual " + str(res.info.status).rsplit(".", 1)[-1],
-        }
-        if status != "optimal":
-            self._dual_qps.pop(m, None)
-            self._last_active = None
-        else:
-            self._remember_active(lam, keys, m)
-        return status, x, lam, int(res.info.iter), extras
+        return qp, fresh
+
+    def _polish_dual(self, W: np.ndarray, c: np.ndarray, lam: np.ndarray, m: int) -> np.ndarray:
+        """λ re-solved exactly on the active set proxsuite found (or proxsuite's λ when that
+        exact answer is not available)."""
+        # proxsuite 0.8's answer to the same (W, c) varies in its last digits from one QP
+        # object to the next (it depends on the heap state, not only on the inputs), so a
+        # task rerun with its seed gave other bits.  Re-solve exactly on the active set it
+        # found (W_AA λ_A = −c_A, LAPACK): the same inputs now give the same λ.
+        A = lam > self.active_tol
+        if A.any():
+            exact = self._exact_on(W, c, A)
+        else:  # λ = 0 exactly when the free step already satisfies every row
+            exact = np.zeros(m) if c.min() >= -self.polish_threshold else None
+        if exact is not None:
+            lam = exact
+        return lam
 
     # -- active-set guess (dual path) ---------------------------------------------------------
     def _remember_active(self, lam: np.ndarray, keys, m: int) -> None:
